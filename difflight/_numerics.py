@@ -1,0 +1,119 @@
+"""Safe numerics: every guarded division, root, power and normalisation lives here.
+
+Each function uses the *double-where* trick: the unsafe input is replaced by a harmless one
+before the dangerous operation, and the result is selected afterwards, so neither the value nor
+the gradient of the discarded branch can be NaN or inf::
+
+    ok = x > eps
+    safe_x = where(ok, x, 1)
+    y = where(ok, f(safe_x), fallback)
+
+The thresholds come from the dtype (`jnp.finfo(dtype).tiny` / `.eps`), never a fixed constant.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+__all__ = [
+    "tiny",
+    "eps",
+    "safe_divide",
+    "safe_sqrt",
+    "safe_norm",
+    "safe_normalize",
+    "safe_pow",
+    "positive_part",
+    "float_dtype",
+]
+
+
+def float_dtype(*xs: ArrayLike):
+    """The floating dtype of the inputs (the default float when none is floating)."""
+    dt = jnp.result_type(*xs) if xs else jnp.result_type(float)
+    if not jnp.issubdtype(dt, jnp.floating):
+        dt = jnp.result_type(float)
+    return dt
+
+
+def tiny(dtype) -> float:
+    """Smallest positive normal number of `dtype`."""
+    return float(jnp.finfo(dtype).tiny)
+
+
+def eps(dtype) -> float:
+    """Machine epsilon of `dtype`."""
+    return float(jnp.finfo(dtype).eps)
+
+
+def safe_divide(num: ArrayLike, den: ArrayLike, fallback: ArrayLike = 0.0) -> Array:
+    """`num / den`, and `fallback` where `|den|` is below the dtype's tiny (gradient 0 there)."""
+    num = jnp.asarray(num)
+    den = jnp.asarray(den)
+    ok = jnp.abs(den) > tiny(float_dtype(num, den))
+    safe_den = jnp.where(ok, den, 1.0)
+    return jnp.where(ok, num / safe_den, fallback)
+
+
+def safe_sqrt(x: ArrayLike) -> Array:
+    """`sqrt(max(x, 0))` with a finite gradient (0) at and below 0 instead of inf."""
+    x = jnp.asarray(x)
+    ok = x > tiny(float_dtype(x))
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, x, 1.0)), 0.0)
+
+
+def safe_norm(v: ArrayLike, axis: int = -1, keepdims: bool = False) -> Array:
+    """Euclidean norm along `axis`; 0 with gradient 0 for the zero vector.
+
+    The vector is scaled by its largest component first, so float32 vectors of length 1e-25
+    or 1e25 neither underflow nor overflow when squared.
+    """
+    v = jnp.asarray(v)
+    scale = jnp.max(jnp.abs(v), axis=axis, keepdims=True)
+    ok = scale > tiny(float_dtype(v))
+    safe_scale = jnp.where(ok, scale, 1.0)
+    u = jnp.where(ok, v / safe_scale, 0.0)
+    n2 = jnp.sum(u * u, axis=axis, keepdims=True)
+    n = jnp.where(ok, safe_scale * jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+    return n if keepdims else jnp.squeeze(n, axis=axis)
+
+
+def safe_normalize(v: ArrayLike, axis: int = -1) -> Array:
+    """`v / |v|` along `axis`; the zero vector maps to the zero vector with gradient 0.
+
+    GL normalises a zero vector to zero as well (Mesa's NORMALIZE_3FV leaves it unchanged), so a
+    zero normal or a light exactly at the shaded point contributes no diffuse or specular light.
+    """
+    v = jnp.asarray(v)
+    scale = jnp.max(jnp.abs(v), axis=axis, keepdims=True)
+    ok = scale > tiny(float_dtype(v))
+    safe_scale = jnp.where(ok, scale, 1.0)
+    u = v / safe_scale
+    n2 = jnp.sum(u * u, axis=axis, keepdims=True)
+    return jnp.where(ok, u / jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+
+
+def positive_part(x: ArrayLike) -> Array:
+    """`max(x, 0)` whose gradient at exactly 0 is the one-sided value from below (0).
+
+    (`jnp.maximum` splits the gradient 1/2 : 1/2 at a tie, which is neither side's derivative.)
+    """
+    x = jnp.asarray(x)
+    return jnp.where(x > 0, x, 0.0)
+
+
+def safe_pow(x: ArrayLike, s: ArrayLike) -> Array:
+    """`x ** s` for `x >= 0`, with GL's `0 ** 0 = 1` and finite gradients everywhere.
+
+    For `x > 0` this is `exp(s log x)`. At `x = 0` the value is 1 when `s == 0` and 0 otherwise,
+    and both partial derivatives are taken as 0 there (the derivative in `x` is infinite for
+    `0 < s < 1`, 1 for `s = 1` from above; we return the one-sided value from below, 0, since
+    callers feed `positive_part` of a cosine into it).
+    """
+    x = jnp.asarray(x)
+    s = jnp.asarray(s)
+    ok = x > tiny(float_dtype(x, s))
+    safe_x = jnp.where(ok, x, 1.0)
+    at_zero = jnp.where(s == 0, 1.0, 0.0)
+    return jnp.where(ok, jnp.exp(s * jnp.log(safe_x)), at_zero)

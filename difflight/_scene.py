@@ -1,0 +1,143 @@
+"""Scene, Object and RasterSettings: everything `render` needs, as one pytree.
+
+Numbers (vertices, matrices, materials, lights, sigma, gamma, background) are traced leaves;
+structure (image size, shading modes, culling, raster mode, supersampling, candidates per pixel,
+light spaces) is static, so it decides the compiled program.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Literal
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._camera import Camera
+from ._mesh import Mesh
+from ._params import Light, LightModel, Material, _as_float, _check, _check_finite
+
+__all__ = ["Object", "RasterSettings", "Scene"]
+
+Shading = Literal["flat", "gouraud", "phong"]
+_SHADINGS = ("flat", "gouraud", "phong")
+_CULLS = ("none", "back", "front", "front_and_back")
+
+
+def _mat4(x):
+    a = _as_float(x)
+    if a.shape != (4, 4):
+        raise ValueError(f"a transform must be a 4x4 matrix, got shape {a.shape}")
+    return a
+
+
+def _one_of(cls: str, field: str, value, allowed) -> None:
+    if value not in allowed:
+        raise ValueError(f"{cls}.{field} = {value!r} is not valid; use one of "
+                         + ", ".join(repr(a) for a in allowed))
+
+
+class Object(eqx.Module):
+    """One mesh in the scene with its model matrix, material(s) and shading mode.
+
+    - `transform`: the model matrix (object to world), default identity.
+    - `material`: the front material; `back_material`: used for back faces when the light model
+      is two-sided (default: the front material).
+    - `shading`: "flat" (glShadeModel(GL_FLAT): the last vertex's colour fills the triangle),
+      "gouraud" (GL_SMOOTH: vertex colours interpolated) or "phong" (per-pixel lighting of the
+      interpolated eye-space position and normal).
+    """
+
+    mesh: Mesh
+    transform: Float[Array, "4 4"] = eqx.field(default_factory=lambda: jnp.eye(4), converter=_mat4)
+    material: Material = eqx.field(default_factory=Material)
+    back_material: Material | None = None
+    shading: Shading = eqx.field(default="gouraud", static=True)
+
+    def __check_init__(self):
+        _one_of("Object", "shading", self.shading, _SHADINGS)
+
+
+class RasterSettings(eqx.Module):
+    """How triangles become pixels.
+
+    - `mode`: "soft" (SoftRas-style coverage `sigmoid(-d / sigma)` and a softmax over depth with
+      temperature `gamma`) or "hard" (GL's rules: pixel centres, GL_LESS, the sigma -> 0 limit).
+    - `sigma`, `gamma`: the soft rasteriser's edge width (in pixels squared, as SoftRas) and
+      depth temperature.
+    - `samples`: n for n x n supersampling per pixel.
+    - `cull`: glCullFace mode, or "none" (GL_CULL_FACE disabled, GL's default).
+    - `front_face`: glFrontFace, "ccw" (GL's default) or "cw".
+    - `candidates`: K, the nearest triangles kept per pixel.
+    - `tile`: the side, in pixels, of the screen tiles faces are binned into.
+    """
+
+    mode: Literal["soft", "hard"] = eqx.field(default="soft", static=True)
+    sigma: Float[Array, ""] = eqx.field(default=1e-4, converter=_as_float)
+    gamma: Float[Array, ""] = eqx.field(default=1e-4, converter=_as_float)
+    samples: int = eqx.field(default=1, static=True)
+    cull: str = eqx.field(default="none", static=True)
+    front_face: str = eqx.field(default="ccw", static=True)
+    candidates: int = eqx.field(default=8, static=True)
+    tile: int = eqx.field(default=16, static=True)
+
+    def __check_init__(self):
+        _one_of("RasterSettings", "mode", self.mode, ("soft", "hard"))
+        _one_of("RasterSettings", "cull", self.cull, _CULLS)
+        _one_of("RasterSettings", "front_face", self.front_face, ("ccw", "cw"))
+        _check("RasterSettings", "sigma", self.sigma, 0.0, float("inf"))
+        _check("RasterSettings", "gamma", self.gamma, 0.0, float("inf"))
+        for f in ("samples", "candidates", "tile"):
+            v = getattr(self, f)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"RasterSettings.{f} = {v!r} must be a positive integer")
+
+
+def _lights(x):
+    return tuple(x)
+
+
+class Scene(eqx.Module):
+    """A camera, lights, objects and raster settings: the input of `render`.
+
+    - `lights`: in world space by default (moved by the view as glLightfv after loading the
+      view matrix); `light_space[i] == "eye"` keeps light i in eye space.
+    - `background`: RGBA behind the objects (glClearColor).
+    """
+
+    objects: tuple[Object, ...] = eqx.field(converter=tuple)
+    lights: tuple[Light, ...] = eqx.field(converter=_lights)
+    camera: Camera
+    light_model: LightModel = eqx.field(default_factory=LightModel)
+    width: int = eqx.field(default=256, static=True)
+    height: int = eqx.field(default=256, static=True)
+    background: Float[Array, "4"] = eqx.field(default=(0.0, 0.0, 0.0, 0.0), converter=_as_float)
+    raster: RasterSettings = eqx.field(default_factory=RasterSettings)
+    light_space: tuple[str, ...] | None = eqx.field(default=None, static=True)
+
+    def __post_init__(self):
+        if self.light_space is None:
+            object.__setattr__(self, "light_space", ("world",) * len(self.lights))
+        else:
+            object.__setattr__(self, "light_space", tuple(self.light_space))
+
+    def __check_init__(self):
+        if len(self.light_space) != len(self.lights):
+            raise ValueError(f"Scene.light_space has {len(self.light_space)} entries for "
+                             f"{len(self.lights)} lights; give one 'world' or 'eye' per light")
+        for s in self.light_space:
+            _one_of("Scene", "light_space", s, ("world", "eye"))
+        _check_finite("Scene", "background", self.background)
+        for f in ("width", "height"):
+            v = getattr(self, f)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"Scene.{f} = {v!r} must be a positive integer")
+        if not self.objects:
+            raise ValueError("Scene.objects is empty; add at least one Object")
+
+
+def make_scene(objects: Sequence[Object], lights: Sequence[Light], camera: Camera,
+               **kwargs) -> Scene:
+    """`Scene(...)` with sequences accepted for objects and lights."""
+    return Scene(objects=tuple(objects), lights=tuple(lights), camera=camera, **kwargs)
