@@ -8,13 +8,28 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._numerics import safe_divide, safe_normalize
-from ._params import _as_float
+from ._params import _as_float, concrete_value
 
 __all__ = ["Camera", "look_at", "perspective", "ortho", "translate", "scale", "rotate",
            "normal_matrix", "transform_points", "transform_lights"]
+
+
+def _require(value, ok, message: str) -> None:
+    """Raise `ValueError(message + got ...)` if a concrete `value` fails `ok` or is not finite."""
+    vals = value if isinstance(value, tuple) else (value,)
+    conc = [concrete_value(v) for v in vals]
+    if any(c is None for c in conc):
+        return
+    flat = [float(np.asarray(c).reshape(-1)[0]) if np.size(c) == 1 else None for c in conc]
+    if any(f is None for f in flat):
+        return
+    if not all(np.isfinite(flat)) or not ok(tuple(flat) if isinstance(value, tuple) else flat[0]):
+        got = ", ".join(f"{f:g}" for f in flat)
+        raise ValueError(f"{message}, got {got}")
 
 
 def look_at(eye: ArrayLike, target: ArrayLike, up: ArrayLike) -> Float[Array, "4 4"]:
@@ -31,7 +46,18 @@ def look_at(eye: ArrayLike, target: ArrayLike, up: ArrayLike) -> Float[Array, "4
 
 def perspective(fovy: ArrayLike, aspect: ArrayLike, near: ArrayLike,
                 far: ArrayLike) -> Float[Array, "4 4"]:
-    """gluPerspective(fovy degrees, aspect = width / height, near, far)."""
+    """gluPerspective(fovy degrees, aspect = width / height, near, far).
+
+    `f = cot(fovy / 2)`; rows `(f / aspect, 0, 0, 0)`, `(0, f, 0, 0)`,
+    `(0, 0, (far + near) / (near - far), 2 far near / (near - far))`, `(0, 0, -1, 0)`.
+    Concrete values must satisfy 0 < fovy < 180, aspect > 0, near > 0, far > 0, near != far
+    (glFrustum's GL_INVALID_VALUE conditions), else `ValueError`.
+    """
+    _require(fovy, lambda v: 0 < v < 180, "perspective: fovy must be in (0, 180) degrees")
+    _require(aspect, lambda v: v > 0, "perspective: aspect (width / height) must be > 0")
+    _require(near, lambda v: v > 0, "perspective: near must be > 0")
+    _require(far, lambda v: v > 0, "perspective: far must be > 0")
+    _require((near, far), lambda v: v[0] != v[1], "perspective: near and far must differ")
     fovy, aspect, near, far = (_as_float(x) for x in (fovy, aspect, near, far))
     f = 1.0 / jnp.tan(jnp.deg2rad(fovy) / 2.0)
     z = jnp.zeros_like(f)
@@ -46,7 +72,15 @@ def perspective(fovy: ArrayLike, aspect: ArrayLike, near: ArrayLike,
 
 
 def ortho(left, right, bottom, top, near, far) -> Float[Array, "4 4"]:
-    """glOrtho(left, right, bottom, top, near, far)."""
+    """glOrtho(left, right, bottom, top, near, far).
+
+    Rows `(2 / (r - l), 0, 0, -(r + l) / (r - l))`, `(0, 2 / (t - b), 0, -(t + b) / (t - b))`,
+    `(0, 0, -2 / (f - n), -(f + n) / (f - n))`, `(0, 0, 0, 1)`. Concrete `left == right`,
+    `bottom == top` or `near == far` raise `ValueError` (GL_INVALID_VALUE in GL).
+    """
+    for a, b, what in ((left, right, "left and right"), (bottom, top, "bottom and top"),
+                       (near, far, "near and far")):
+        _require((a, b), lambda v: v[0] != v[1], f"ortho: {what} must differ")
     left, right, bottom, top, near, far = (_as_float(x) for x in
                                            (left, right, bottom, top, near, far))
     z = jnp.zeros_like(left)

@@ -20,21 +20,23 @@ from ._params import Light, LightModel, Material, concrete_value
 
 __all__ = ["LightEffects", "ShadeEffects", "light_effects", "shade_effects", "GENERAL_LIGHT"]
 
-LightKind = Literal["directional", "point", "spot", "general"]
+LightKind = Literal["directional", "positional", "general"]
 
 
 @dataclasses.dataclass(frozen=True)
 class LightEffects:
     """What one light contributes and how it must be computed.
 
-    - `kind`: "directional" (w = 0: one L for all points, no distance, no attenuation, no spot),
-      "point" (w != 0, cutoff 180), "spot" (w != 0, cutoff maybe != 180) or "general" (w traced:
-      chosen per evaluation, spot and attenuation included).
-    - `attenuation`: the `1 / (k_c + k_l d + k_q d^2)` factor is computed.
+    - `kind`: "directional" (w = 0: one L for all points, no distance, no attenuation),
+      "positional" (w != 0) or "general" (w traced: chosen per evaluation).
+    - `spot`: the spot factor is computed (cutoff may differ from 180). Mesa applies the cone to
+      directional lights too, with `cos_a = -L . D`, as the GL specification's equation reads.
+    - `attenuation`: the `1 / (k_c + k_l d + k_q d^2)` factor is computed (positional only).
     - `ambient`, `diffuse`, `specular`: which of the three terms can be non-zero.
     """
 
     kind: LightKind = "general"
+    spot: bool = True
     attenuation: bool = True
     ambient: bool = True
     diffuse: bool = True
@@ -45,12 +47,13 @@ class LightEffects:
         return self.ambient or self.diffuse or self.specular
 
     @property
-    def spot(self) -> bool:
-        return self.kind in ("spot", "general")
-
-    @property
-    def positional(self) -> bool:
-        return self.kind != "directional"
+    def label(self) -> str:
+        """One of: directional, point, spot, directional spot, general."""
+        if self.kind == "general":
+            return "general"
+        if self.kind == "directional":
+            return "directional spot" if self.spot else "directional"
+        return "spot" if self.spot else "point"
 
 
 GENERAL_LIGHT = LightEffects()
@@ -89,7 +92,7 @@ class ShadeEffects:
         for le, ix in self.light_groups():
             terms = "+".join(t for t in ("ambient", "diffuse", "specular") if getattr(le, t))
             att = ", attenuated" if le.attenuation else ""
-            parts.append(f"{len(ix)} x {le.kind} ({terms}{att})")
+            parts.append(f"{len(ix)} x {le.label} ({terms}{att})")
         extra = [n for n in ("emission", "global_ambient", "local_viewer", "two_side")
                  if getattr(self, n)]
         return "; ".join(parts + extra) + f"; {self.specular_model}"
@@ -124,9 +127,10 @@ def light_effects(light: Light, materials: Sequence[Material], *,
     elif np.all(w[..., 3] == 0):
         kind = "directional"
     elif np.all(w[..., 3] != 0):
-        kind = "point" if (cut is not None and np.all(cut == 180)) else "spot"
+        kind = "positional"
     else:  # a batch of lights mixing both kinds
         kind = "general"
+    spot = cut is None or bool(np.any(cut != 180))
 
     if kind == "directional":
         attenuation = False
@@ -142,7 +146,7 @@ def light_effects(light: Light, materials: Sequence[Material], *,
         mat = any(_maybe_nonzero(getattr(m, name), name in material_free, _RGB) for m in materials)
         return lit and mat
 
-    return LightEffects(kind=kind, attenuation=attenuation, ambient=term("ambient"),
+    return LightEffects(kind=kind, spot=spot, attenuation=attenuation, ambient=term("ambient"),
                         diffuse=term("diffuse"), specular=term("specular"))
 
 

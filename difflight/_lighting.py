@@ -21,16 +21,19 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from ._effects import LightEffects, ShadeEffects, shade_effects
-from ._numerics import float_dtype, positive_part, safe_divide, safe_norm, safe_normalize, safe_pow
+from ._numerics import (
+    float_dtype,
+    positive_part,
+    safe_divide,
+    safe_norm,
+    safe_normalize,
+    safe_pow,
+    tiny,
+)
 from ._params import Light, LightModel, Material
 from ._tracing import count_trace
 
 __all__ = ["shade_points", "shade", "select_material", "light_contribution"]
-
-# Mesa's fixed-function vertex program (ffvertex_prog.c) computes the spot factor only for
-# positional lights; a directional light with a cutoff below 180 is not coned. We follow it.
-SPOT_ON_DIRECTIONAL = False
-
 
 def _cast(tree, dtype):
     return jax.tree_util.tree_map(
@@ -77,7 +80,7 @@ def light_contribution(le: LightEffects, light: Light, V: Array, n: Array, E: Ar
         L_pos = safe_normalize(to_light)
         if le.kind == "general":
             is_dir = w == 0
-            L = jnp.where(is_dir, safe_normalize(xyz), L_pos)
+            L = jnp.where(is_dir[..., None], safe_normalize(xyz), L_pos)
         else:
             is_dir = None
             L = L_pos
@@ -87,14 +90,14 @@ def light_contribution(le: LightEffects, light: Light, V: Array, n: Array, E: Ar
         d = safe_norm(to_light)
         den = (light.constant_attenuation + light.linear_attenuation * d
                + light.quadratic_attenuation * d * d)
-        att = safe_divide(1.0, den)
+        # GL divides by zero (k_c = 0 at the light, or all three factors 0): the light is
+        # infinitely bright and the clamp makes it 1. The fallback keeps that limit, finite.
+        att = safe_divide(1.0, den, fallback=1.0 / tiny(V.dtype))
         if is_dir is not None:
             att = jnp.where(is_dir, 1.0, att)
         factor = att
     if le.spot:
         spot = _spot_factor(le, light, L, effects.spot_softness)
-        if is_dir is not None and not SPOT_ON_DIRECTIONAL:
-            spot = jnp.where(is_dir, 1.0, spot)
         factor = spot if factor is None else factor * spot
 
     rgb = jnp.zeros(V.shape[:-1] + (3,), V.dtype)
@@ -146,7 +149,7 @@ def shade(effects: ShadeEffects, positions: Float[Array, "... 3"], normals: Floa
     if effects.emission:
         rgb = rgb + material.emission[..., :3]
     if effects.global_ambient:
-        rgb = rgb + material.ambient[..., :3] * light_model.ambient[:3]
+        rgb = rgb + material.ambient[..., :3] * light_model.ambient[..., :3]
     for le, idx in effects.light_groups():
         if len(idx) == 1:
             rgb = rgb + light_contribution(le, lights[idx[0]], V, n, E, material, effects)

@@ -13,6 +13,7 @@ The thresholds come from the dtype (`jnp.finfo(dtype).tiny` / `.eps`), never a f
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
@@ -26,6 +27,7 @@ __all__ = [
     "safe_pow",
     "positive_part",
     "float_dtype",
+    "safe_atan2",
 ]
 
 
@@ -70,7 +72,10 @@ def safe_norm(v: ArrayLike, axis: int = -1, keepdims: bool = False) -> Array:
     or 1e25 neither underflow nor overflow when squared.
     """
     v = jnp.asarray(v)
-    scale = jnp.max(jnp.abs(v), axis=axis, keepdims=True)
+    # The result is exactly invariant to the scale, so it is held constant for the gradient:
+    # differentiating through it would form v / scale^2, which underflows to 0 (-> NaN) in
+    # float32 for |v| ~ 1e-25.
+    scale = jax.lax.stop_gradient(jnp.max(jnp.abs(v), axis=axis, keepdims=True))
     ok = scale > tiny(float_dtype(v))
     safe_scale = jnp.where(ok, scale, 1.0)
     u = jnp.where(ok, v / safe_scale, 0.0)
@@ -86,7 +91,7 @@ def safe_normalize(v: ArrayLike, axis: int = -1) -> Array:
     zero normal or a light exactly at the shaded point contributes no diffuse or specular light.
     """
     v = jnp.asarray(v)
-    scale = jnp.max(jnp.abs(v), axis=axis, keepdims=True)
+    scale = jax.lax.stop_gradient(jnp.max(jnp.abs(v), axis=axis, keepdims=True))  # see safe_norm
     ok = scale > tiny(float_dtype(v))
     safe_scale = jnp.where(ok, scale, 1.0)
     u = v / safe_scale
@@ -117,3 +122,21 @@ def safe_pow(x: ArrayLike, s: ArrayLike) -> Array:
     safe_x = jnp.where(ok, x, 1.0)
     at_zero = jnp.where(s == 0, 1.0, 0.0)
     return jnp.where(ok, jnp.exp(s * jnp.log(safe_x)), at_zero)
+
+
+def safe_atan2(y: ArrayLike, x: ArrayLike) -> Array:
+    """`atan2(y, x)`, and 0 with gradient 0 where both `|x|` and `|y|` are below the dtype's tiny.
+
+    (`jnp.arctan2`'s gradient is `(x, -y) / (x^2 + y^2)`, which is 0/0 = NaN at the origin.)
+    """
+    y = jnp.asarray(y)
+    x = jnp.asarray(x)
+    scale = jnp.maximum(jnp.abs(x), jnp.abs(y))
+    ok = scale > tiny(float_dtype(x, y))
+    # atan2 is invariant to a common positive scale, so dividing by it first (which keeps
+    # x^2 + y^2 from underflowing for tiny float32 inputs) changes neither the value nor the
+    # derivative; the scale's own derivative is exactly 0 and is stopped (it would be
+    # 0 * inf = NaN for tiny inputs).
+    safe_scale = jax.lax.stop_gradient(jnp.where(ok, scale, 1.0))
+    ys, xs = jnp.where(ok, y / safe_scale, 0.0), jnp.where(ok, x / safe_scale, 1.0)
+    return jnp.where(ok, jnp.arctan2(ys, xs), 0.0)

@@ -75,16 +75,19 @@ def _check(cls: str, field: str, value, lo: float, hi: float, also: tuple[float,
     if v is None:
         return
     name = f"{cls}.{field}" + (f" ({textbook})" if textbook else "")
+    hi_s = "inf)" if math.isinf(hi) else f"{hi:g}]"
+    allowed = f"[{lo:g}, {hi_s}" + "".join(f" or exactly {a:g}" for a in also)
     if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} = {v.tolist()} is not finite; give finite numbers")
+        if math.isinf(lo) and math.isinf(hi):
+            raise ValueError(f"{name} = {v.tolist()} is not finite; give finite numbers")
+        raise ValueError(f"{name} = {v.tolist()} is not finite; give a number in GL's range "
+                         f"{allowed}")
     bad = (v < lo) | (v > hi)
     for a in also:
         bad &= v != a
     if np.any(bad):
-        extra = "".join(f" or exactly {a:g}" for a in also)
-        hi_s = "inf" if math.isinf(hi) else f"{hi:g}"
         raise ValueError(
-            f"{name} = {v.tolist()} is outside GL's range [{lo:g}, {hi_s}]{extra}; "
+            f"{name} = {v.tolist()} is outside GL's range {allowed}; "
             f"GL would reject it with GL_INVALID_VALUE"
         )
 

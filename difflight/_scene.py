@@ -71,6 +71,9 @@ class RasterSettings(eqx.Module):
     - `front_face`: glFrontFace, "ccw" (GL's default) or "cw".
     - `candidates`: K, the nearest triangles kept per pixel.
     - `tile`: the side, in pixels, of the screen tiles faces are binned into.
+    - `faces_per_tile`, `tile_pairs`: static binning capacities (faces kept per tile, (tile,
+      face) pairs). None (default): exact from the concrete geometry, or a fallback inside a
+      user's `jit`; see `difflight.raster_plan`.
     """
 
     mode: Literal["soft", "hard"] = eqx.field(default="soft", static=True)
@@ -81,6 +84,8 @@ class RasterSettings(eqx.Module):
     front_face: str = eqx.field(default="ccw", static=True)
     candidates: int = eqx.field(default=8, static=True)
     tile: int = eqx.field(default=16, static=True)
+    faces_per_tile: int | None = eqx.field(default=None, static=True)
+    tile_pairs: int | None = eqx.field(default=None, static=True)
 
     def __check_init__(self):
         _one_of("RasterSettings", "mode", self.mode, ("soft", "hard"))
@@ -92,6 +97,10 @@ class RasterSettings(eqx.Module):
             v = getattr(self, f)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"RasterSettings.{f} = {v!r} must be a positive integer")
+        for f in ("faces_per_tile", "tile_pairs"):
+            v = getattr(self, f)
+            if v is not None and (not isinstance(v, int) or v < 1):
+                raise ValueError(f"RasterSettings.{f} = {v!r} must be None or a positive integer")
 
 
 def _lights(x):

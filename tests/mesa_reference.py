@@ -8,7 +8,9 @@ Setup: Debian/Ubuntu package ``libosmesa6`` (pulls in libglapi-mesa and libllvm1
 ``pip install PyOpenGL numpy``. Debian ships only ``libOSMesa.so.8`` (and a
 ``libOSMesa.so.6`` link); PyOpenGL >= 3.1.7 also tries versioned names ``libOSMesa.so.9..0``
 and finds it, so ``libosmesa6-dev`` (the unversioned ``libOSMesa.so``) is not needed.
-``PYOPENGL_PLATFORM=osmesa`` is set below before OpenGL is imported.
+``PYOPENGL_PLATFORM=osmesa`` is set below before OpenGL is imported, so import this module
+before anything else imports OpenGL (PyOpenGL picks its platform once per process).
+Numbers below are llvmpipe's; GALLIUM_DRIVER=softpipe would give a different rasteriser.
 
 API
     available() -> bool, unavailable_reason() -> str, gl_info() -> dict
@@ -51,18 +53,29 @@ os.environ["PYOPENGL_PLATFORM"] = "osmesa"
 
 import numpy as np
 
-DEFAULT_MATERIAL = dict(ambient=(0.2, 0.2, 0.2, 1.0), diffuse=(0.8, 0.8, 0.8, 1.0),
-                        specular=(0.0, 0.0, 0.0, 1.0), emission=(0.0, 0.0, 0.0, 1.0),
-                        shininess=0.0)
-DEFAULT_LIGHT = dict(position=(0.0, 0.0, 1.0, 0.0), ambient=(0.0, 0.0, 0.0, 1.0),
-                     diffuse=(1.0, 1.0, 1.0, 1.0), specular=(1.0, 1.0, 1.0, 1.0),
-                     spot_direction=(0.0, 0.0, -1.0), spot_exponent=0.0, spot_cutoff=180.0,
-                     constant_attenuation=1.0, linear_attenuation=0.0,
-                     quadratic_attenuation=0.0)
+DEFAULT_MATERIAL = dict(
+    ambient=(0.2, 0.2, 0.2, 1.0),
+    diffuse=(0.8, 0.8, 0.8, 1.0),
+    specular=(0.0, 0.0, 0.0, 1.0),
+    emission=(0.0, 0.0, 0.0, 1.0),
+    shininess=0.0,
+)
+DEFAULT_LIGHT = dict(
+    position=(0.0, 0.0, 1.0, 0.0),
+    ambient=(0.0, 0.0, 0.0, 1.0),
+    diffuse=(1.0, 1.0, 1.0, 1.0),
+    specular=(1.0, 1.0, 1.0, 1.0),
+    spot_direction=(0.0, 0.0, -1.0),
+    spot_exponent=0.0,
+    spot_cutoff=180.0,
+    constant_attenuation=1.0,
+    linear_attenuation=0.0,
+    quadratic_attenuation=0.0,
+)
 DEFAULT_LIGHT_MODEL = dict(ambient=(0.2, 0.2, 0.2, 1.0), local_viewer=False, two_side=False)
 
 _POINTS_PER_CHUNK = 4096  # feedback: 8 floats per GL_3D_COLOR point (token, xyz, rgba)
-_FEEDBACK_VIEWPORT = 16   # framebuffer size bound while only feedback is used
+_FEEDBACK_VIEWPORT = 16  # framebuffer size bound while only feedback is used
 
 _state = {"ctx": None, "buf": None, "error": None, "gl": None, "osmesa": None}
 
@@ -81,8 +94,9 @@ def _context(width: int, height: int):
             raise RuntimeError("OSMesaCreateContextExt returned NULL")
         _state.update(ctx=ctx, gl=GL, osmesa=osmesa)
     buf = np.zeros((height, width, 4), np.uint8)
-    if not _state["osmesa"].OSMesaMakeCurrent(_state["ctx"], buf, _state["gl"].GL_UNSIGNED_BYTE,
-                                              width, height):
+    if not _state["osmesa"].OSMesaMakeCurrent(
+        _state["ctx"], buf, _state["gl"].GL_UNSIGNED_BYTE, width, height
+    ):
         raise RuntimeError("OSMesaMakeCurrent failed")
     _state["buf"] = buf  # keep it alive while it is the current drawing buffer
     _state["gl"].glViewport(0, 0, width, height)
@@ -100,9 +114,14 @@ def available() -> bool:
 
 
 def unavailable_reason() -> str:
-    return "" if available() else (
-        f"OSMesa is unavailable ({_state['error']}). Install the Debian package libosmesa6 "
-        "and `pip install PyOpenGL`.")
+    return (
+        ""
+        if available()
+        else (
+            f"OSMesa is unavailable ({_state['error']}). Install the Debian package libosmesa6 "
+            "and `pip install PyOpenGL`."
+        )
+    )
 
 
 def gl_info() -> dict:
@@ -114,7 +133,9 @@ def gl_info() -> dict:
 def _check_keys(d: dict, ref: dict, what: str):
     missing = sorted(set(ref) - set(d))
     if missing:
-        raise ValueError(f"{what} lacks {missing}; start from mesa_reference.DEFAULT_{what.upper()}")
+        raise ValueError(
+            f"{what} lacks {missing}; start from mesa_reference.DEFAULT_{what.upper()}"
+        )
 
 
 def _f(v, n):
@@ -128,8 +149,12 @@ def _f(v, n):
 def _set_material(face, m: dict):
     GL = _state["gl"]
     _check_keys(m, DEFAULT_MATERIAL, "material")
-    for key, pname in (("ambient", GL.GL_AMBIENT), ("diffuse", GL.GL_DIFFUSE),
-                       ("specular", GL.GL_SPECULAR), ("emission", GL.GL_EMISSION)):
+    for key, pname in (
+        ("ambient", GL.GL_AMBIENT),
+        ("diffuse", GL.GL_DIFFUSE),
+        ("specular", GL.GL_SPECULAR),
+        ("emission", GL.GL_EMISSION),
+    ):
         GL.glMaterialfv(face, pname, _f(m[key], 4))
     GL.glMaterialf(face, GL.GL_SHININESS, float(m["shininess"]))
 
@@ -142,9 +167,18 @@ def _set_lighting(material, lights, light_model, back_material=None):
     GL = _state["gl"]
     if not 1 <= len(lights) <= 8:
         raise ValueError(f"1..8 lights, got {len(lights)}")
-    for cap in (GL.GL_COLOR_MATERIAL, GL.GL_NORMALIZE, GL.GL_RESCALE_NORMAL, GL.GL_DITHER,
-                GL.GL_BLEND, GL.GL_FOG, GL.GL_TEXTURE_2D, GL.GL_ALPHA_TEST,
-                GL.GL_CULL_FACE, GL.GL_MULTISAMPLE):
+    for cap in (
+        GL.GL_COLOR_MATERIAL,
+        GL.GL_NORMALIZE,
+        GL.GL_RESCALE_NORMAL,
+        GL.GL_DITHER,
+        GL.GL_BLEND,
+        GL.GL_FOG,
+        GL.GL_TEXTURE_2D,
+        GL.GL_ALPHA_TEST,
+        GL.GL_CULL_FACE,
+        GL.GL_MULTISAMPLE,
+    ):
         GL.glDisable(cap)
     GL.glEnable(GL.GL_LIGHTING)
     _check_keys(light_model, DEFAULT_LIGHT_MODEL, "light_model")
@@ -163,15 +197,21 @@ def _set_lighting(material, lights, light_model, back_material=None):
         L = lights[i]
         _check_keys(L, DEFAULT_LIGHT, "light")
         GL.glEnable(li)
-        for key, pname, n in (("position", GL.GL_POSITION, 4), ("ambient", GL.GL_AMBIENT, 4),
-                              ("diffuse", GL.GL_DIFFUSE, 4), ("specular", GL.GL_SPECULAR, 4),
-                              ("spot_direction", GL.GL_SPOT_DIRECTION, 3)):
+        for key, pname, n in (
+            ("position", GL.GL_POSITION, 4),
+            ("ambient", GL.GL_AMBIENT, 4),
+            ("diffuse", GL.GL_DIFFUSE, 4),
+            ("specular", GL.GL_SPECULAR, 4),
+            ("spot_direction", GL.GL_SPOT_DIRECTION, 3),
+        ):
             GL.glLightfv(li, pname, _f(L[key], n))
-        for key, pname in (("spot_exponent", GL.GL_SPOT_EXPONENT),
-                           ("spot_cutoff", GL.GL_SPOT_CUTOFF),
-                           ("constant_attenuation", GL.GL_CONSTANT_ATTENUATION),
-                           ("linear_attenuation", GL.GL_LINEAR_ATTENUATION),
-                           ("quadratic_attenuation", GL.GL_QUADRATIC_ATTENUATION)):
+        for key, pname in (
+            ("spot_exponent", GL.GL_SPOT_EXPONENT),
+            ("spot_cutoff", GL.GL_SPOT_CUTOFF),
+            ("constant_attenuation", GL.GL_CONSTANT_ATTENUATION),
+            ("linear_attenuation", GL.GL_LINEAR_ATTENUATION),
+            ("quadratic_attenuation", GL.GL_QUADRATIC_ATTENUATION),
+        ):
             GL.glLightf(li, pname, float(L[key]))
 
 
@@ -196,8 +236,10 @@ def mesa_vertex_colors(positions, normals, material, lights, light_model) -> np.
     if P.shape != Nrm.shape:
         raise ValueError(f"positions {P.shape} and normals {Nrm.shape} differ")
     if np.any(np.abs(P) > 1.0):
-        raise ValueError("positions must lie inside [-1, 1]^3 (identity projection, "
-                         "feedback drops clipped points)")
+        raise ValueError(
+            "positions must lie inside [-1, 1]^3 (identity projection, "
+            "feedback drops clipped points)"
+        )
     _context(_FEEDBACK_VIEWPORT, _FEEDBACK_VIEWPORT)
     GL = _state["gl"]
     from OpenGL.raw.GL.VERSION.GL_1_0 import glFeedbackBuffer, glRenderMode  # raw: no copies
@@ -213,30 +255,46 @@ def mesa_vertex_colors(positions, normals, material, lights, light_model) -> np.
     out = np.empty((len(P), 4))
     fb = np.zeros(8 * _POINTS_PER_CHUNK, np.float32)
     for start in range(0, len(P), _POINTS_PER_CHUNK):
-        p = np.ascontiguousarray(P[start:start + _POINTS_PER_CHUNK])
-        n = np.ascontiguousarray(Nrm[start:start + _POINTS_PER_CHUNK])
+        p = np.ascontiguousarray(P[start : start + _POINTS_PER_CHUNK])
+        n = np.ascontiguousarray(Nrm[start : start + _POINTS_PER_CHUNK])
         GL.glVertexPointer(3, GL.GL_FLOAT, 0, p)
         GL.glNormalPointer(GL.GL_FLOAT, 0, n)
         glFeedbackBuffer(fb.size, GL.GL_3D_COLOR, fb)
         glRenderMode(GL.GL_FEEDBACK)
         GL.glDrawArrays(GL.GL_POINTS, 0, len(p))
         count = glRenderMode(GL.GL_RENDER)
-        rec = fb[:max(count, 0)].reshape(-1, 8)
+        rec = fb[: max(count, 0)].reshape(-1, 8)
         if count != 8 * len(p) or np.any(rec[:, 0] != GL.GL_POINT_TOKEN):
             raise RuntimeError(f"feedback returned {count} floats for {len(p)} points")
         # Window x = (x_ndc + 1) * W / 2 must match the input: the order is preserved.
         if not np.allclose(rec[:, 1], (p[:, 0] + 1) * _FEEDBACK_VIEWPORT / 2, atol=1e-3):
             raise RuntimeError("feedback points out of order")
-        out[start:start + len(p)] = rec[:, 4:8]
+        out[start : start + len(p)] = rec[:, 4:8]
     GL.glDisableClientState(GL.GL_VERTEX_ARRAY)
     GL.glDisableClientState(GL.GL_NORMAL_ARRAY)
     return out
 
 
-def mesa_render_frame(vertices, faces, vertex_normals, model_view, projection, width, height,
-                      material, lights, light_model, shade_model="smooth", cull=None,
-                      front_face="ccw", background=(0.0, 0.0, 0.0, 0.0), lights_space="eye",
-                      face_normals=None, back_material=None, normalize=False) -> np.ndarray:
+def mesa_render_frame(
+    vertices,
+    faces,
+    vertex_normals,
+    model_view,
+    projection,
+    width,
+    height,
+    material,
+    lights,
+    light_model,
+    shade_model="smooth",
+    cull=None,
+    front_face="ccw",
+    background=(0.0, 0.0, 0.0, 0.0),
+    lights_space="eye",
+    face_normals=None,
+    back_material=None,
+    normalize=False,
+) -> np.ndarray:
     """Render a triangle mesh with Mesa; (H, W, 4) float64 in [0, 1], row 0 = TOP.
 
     vertices (V, 3) and normals are object space; clip = projection @ model_view @ v.
@@ -275,8 +333,9 @@ def mesa_render_frame(vertices, faces, vertex_normals, model_view, projection, w
     GL.glFrontFace({"ccw": GL.GL_CCW, "cw": GL.GL_CW}[front_face])
     if cull is not None:
         GL.glEnable(GL.GL_CULL_FACE)
-        GL.glCullFace({"back": GL.GL_BACK, "front": GL.GL_FRONT,
-                       "front_and_back": GL.GL_FRONT_AND_BACK}[cull])
+        GL.glCullFace(
+            {"back": GL.GL_BACK, "front": GL.GL_FRONT, "front_and_back": GL.GL_FRONT_AND_BACK}[cull]
+        )
     GL.glEnable(GL.GL_DEPTH_TEST)
     GL.glDepthFunc(GL.GL_LESS)
     GL.glDepthMask(GL.GL_TRUE)
@@ -296,3 +355,105 @@ def mesa_render_frame(vertices, faces, vertex_normals, model_view, projection, w
     raw = GL.glReadPixels(0, 0, int(width), int(height), GL.GL_RGBA, GL.GL_UNSIGNED_BYTE)
     img = np.frombuffer(raw, np.uint8).reshape(int(height), int(width), 4)
     return img[::-1].astype(np.float64) / 255.0  # glReadPixels' row 0 is the bottom
+
+
+def _probe(light, material, n=(0.0, 0.0, 1.0), v=(0.0, 0.0, 0.0)):
+    """Red channel at one vertex, no global ambient: the numbers quoted in the docstring."""
+    n = np.asarray(n, np.float64) / np.linalg.norm(n)
+    lm = dict(DEFAULT_LIGHT_MODEL, ambient=(0.0, 0.0, 0.0, 1.0))
+    return mesa_vertex_colors(
+        [v], [n], {**DEFAULT_MATERIAL, **material}, [{**DEFAULT_LIGHT, **light}], lm
+    )[0, 0]
+
+
+if __name__ == "__main__":
+    if not available():
+        raise SystemExit(unavailable_reason())
+    print(gl_info())
+    black = (0.0, 0.0, 0.0, 1.0)
+    diff = dict(ambient=black, diffuse=(0.5, 0.5, 0.5, 1.0))
+    spec0 = dict(ambient=black, diffuse=black, specular=(0.3, 0.3, 0.3, 1.0), shininess=0.0)
+    spec1 = dict(spec0, specular=(1.0, 1.0, 1.0, 1.0), shininess=1.0)
+
+    def off(deg, length=1.0):  # a spot direction `deg` degrees away from -z
+        return (length * np.sin(np.radians(deg)), 0.0, -length * np.cos(np.radians(deg)))
+
+    checks = [  # (what, measured, expected by the contract / as noted)
+        (
+            "directional spot, D opposite",
+            _probe(dict(spot_cutoff=10, spot_direction=(0, 0, 1)), diff),
+            0.0,
+        ),
+        (
+            "directional spot, 5 deg, exp 4",
+            _probe(dict(spot_cutoff=10, spot_exponent=4, spot_direction=off(5)), diff),
+            0.5 * np.cos(np.radians(5)) ** 4,
+        ),
+        (
+            "spot D unnormalised (x5)",
+            _probe(
+                dict(
+                    position=(0, 0, 1, 1),
+                    spot_cutoff=90,
+                    spot_exponent=1,
+                    spot_direction=(1.5, 0, -5),
+                ),
+                diff,
+            ),
+            0.5 / np.sqrt(1.09),
+        ),
+        (
+            "spot D length 0.2, 20 deg, cutoff 10",
+            _probe(dict(position=(0, 0, 1, 1), spot_cutoff=10, spot_direction=off(20, 0.2)), diff),
+            0.0,
+        ),
+        (
+            "on the cutoff (30 deg)",
+            _probe(dict(position=(0, 0, 1, 1), spot_cutoff=30, spot_direction=off(30)), diff),
+            "0 (strict)",
+        ),
+        ("shininess 0, directional", _probe(dict(position=(1, 0, 1, 0)), spec0), 0.3),
+        (
+            "shininess 0, directional, n.H < 0",
+            _probe(dict(position=(1, 0, 0, 0)), spec0, n=(0.1, 0, -1)),
+            0.3,
+        ),
+        ("shininess 0, positional (1,0,0)", _probe(dict(position=(1, 0, 1, 1)), spec0), 0.3),
+        (
+            "shininess 0, positional kc=2",
+            _probe(dict(position=(1, 0, 1, 1), constant_attenuation=2), spec0),
+            f"0.15 by spec; quirk 0.15*nL^nL = {0.15 * np.sqrt(0.5) ** np.sqrt(0.5):.5f}",
+        ),
+        (
+            "shininess 0, directional spot 45",
+            _probe(dict(position=(1, 0, 1, 0), spot_cutoff=45, spot_direction=(-1, 0, -1)), spec0),
+            f"0.3 by spec; quirk {0.3 * np.sqrt(0.5) ** np.sqrt(0.5):.5f}",
+        ),
+        (
+            "shininess 1e-6, positional kc=2",
+            _probe(
+                dict(position=(1, 0, 1, 1), constant_attenuation=2), dict(spec0, shininess=1e-6)
+            ),
+            0.15,
+        ),
+        ("specular, n.L < 0", _probe(dict(position=(1, 0, -0.2, 0)), spec1), 0.0),
+        ("specular, n.L = 0", _probe(dict(position=(1, 0, 0, 0)), spec1), 0.0),
+        (
+            "attenuated + spot ambient",
+            _probe(
+                dict(
+                    position=(0, 0, 1, 1),
+                    ambient=(1, 1, 1, 1),
+                    specular=black,
+                    diffuse=black,
+                    constant_attenuation=2,
+                    spot_cutoff=30,
+                ),
+                dict(ambient=(0.5, 0.5, 0.5, 1)),
+            ),
+            0.25,
+        ),
+        ("clamped (emission 2)", _probe(dict(), dict(emission=(2, 2, 2, 1))), 1.0),
+    ]
+    for what, got, want in checks:
+        print(f"{what:40s} mesa {got:.6f}   expected {want}")

@@ -1,0 +1,120 @@
+"""`render(scene)`: effects -> rasterise -> shade -> composite, and the pieces callers re-use.
+
+- `rasterize(scene) -> Fragments`: visibility (see `_raster.py`); depends on geometry only.
+- `shade_fragments(scene, fragments)`: lighting, compositing and the box filter on cached
+  visibility (the hot path of material fitting: no visibility is recomputed).
+- `render(scene) == shade_fragments(scene, rasterize(scene))`.
+- `scene_effects(scene, free)`: the static lighting effects of each object.
+
+Both compiled entry points are `equinox.filter_jit`-ed: the same structure with new numbers
+reuses the program (trace counters "rasterize" and "shade_fragments").
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Collection
+
+import equinox as eqx
+from jaxtyping import Array, Float
+
+from ._effects import ShadeEffects, shade_effects
+from ._raster import Fragments, rasterize
+from ._shading import composite
+from ._tracing import count_trace
+
+__all__ = ["render", "shade_fragments", "scene_effects", "rasterize"]
+
+_MATERIAL_PATH = re.compile(r"^(?:objects\[(\d+)\]\.)?(material|back_material)\.(\w+)")
+_LIGHT_PATH = re.compile(r"^lights\[(\d+)\]\.(\w+)")
+_LIGHT_MODEL_PATH = re.compile(r"^light_model\.(\w+)")
+
+
+def _parse_free(scene, free: Collection[str]):
+    """Per object the free material fields, per light its free fields, and the light model's."""
+    n_obj, n_light = len(scene.objects), len(scene.lights)
+    mat_free = [set() for _ in range(n_obj)]
+    light_free = [set() for _ in range(n_light)]
+    lm_free = set()
+    for path in free:
+        if m := _MATERIAL_PATH.match(path):
+            i = int(m.group(1) or 0)
+            if i >= n_obj:
+                raise ValueError(f"free path {path!r}: the scene has {n_obj} objects")
+            mat_free[i].add(m.group(3))
+        elif m := _LIGHT_PATH.match(path):
+            j = int(m.group(1))
+            if j >= n_light:
+                raise ValueError(f"free path {path!r}: the scene has {n_light} lights")
+            light_free[j].add(m.group(2))
+        elif m := _LIGHT_MODEL_PATH.match(path):
+            lm_free.add(m.group(1))
+        elif not path.startswith(("objects[", "camera", "raster", "background")):
+            raise ValueError(
+                f"free path {path!r} is not a parameter path; use e.g. "
+                "'objects[0].material.diffuse', 'lights[0].position' or 'light_model.ambient'")
+    return mat_free, light_free, lm_free
+
+
+def scene_effects(scene, free: Collection[str] = ()) -> tuple[ShadeEffects, ...]:
+    """The static lighting effects of each object of `scene` (one `ShadeEffects` per object).
+
+    Derived from the concrete values by `difflight.shade_effects` from the object's front and
+    back materials, the scene's lights and light model. `free` names the parameters being
+    fitted, as paths: "objects[0].material.diffuse", "objects[1].back_material.specular",
+    "material.shininess" (the first object's), "lights[2].position", "lights[0].spot_cutoff",
+    "light_model.ambient"; a free field counts as possibly non-zero.
+    """
+    mat_free, light_free, lm_free = _parse_free(scene, free)
+    out = []
+    for obj, mf in zip(scene.objects, mat_free, strict=True):
+        mats = (obj.material,) if obj.back_material is None else (obj.material, obj.back_material)
+        out.append(shade_effects(mats, scene.lights, scene.light_model,
+                                 free_lights=[tuple(s) for s in light_free],
+                                 material_free=tuple(mf), light_model_free=tuple(lm_free)))
+    return tuple(out)
+
+
+@eqx.filter_jit
+def _shade_compiled(scene, fragments: Fragments, effects):
+    count_trace("shade_fragments")
+    return composite(scene, fragments, effects)
+
+
+def _check_effects(scene, effects):
+    effects = tuple(effects)
+    if len(effects) != len(scene.objects) or not all(isinstance(e, ShadeEffects)
+                                                     for e in effects):
+        raise ValueError(f"effects must be a tuple of {len(scene.objects)} ShadeEffects (one per "
+                         "object); build it with difflight.scene_effects(scene, free)")
+    return effects
+
+
+def shade_fragments(scene, fragments: Fragments, *,
+                    effects: tuple[ShadeEffects, ...] | None = None) -> Float[Array, "H W 4"]:
+    """Light and composite cached `fragments` of `scene` into an (H, W, 4) image.
+
+    Per object's shading mode (flat / gouraud / phong), RGB composited over `scene.background`
+    with the fragments' weights, alpha = coverage, the S x S samples averaged, row 0 at the top.
+    Visibility is not recomputed: pass fragments from `rasterize` of a scene with the same
+    geometry, camera and raster settings. `effects`: one `ShadeEffects` per object (default
+    `scene_effects(scene)`).
+    """
+    S = scene.raster.samples
+    want = (scene.height * S, scene.width * S)
+    if tuple(fragments.face.shape[:2]) != want or fragments.samples != S:
+        raise ValueError(f"fragments are {fragments.face.shape[:2]} at {fragments.samples} "
+                         f"samples but the scene needs {want} at {S}; rasterize this scene")
+    if len(fragments.face_offsets) != len(scene.objects) + 1:
+        raise ValueError(f"fragments have {len(fragments.face_offsets) - 1} objects, the scene "
+                         f"{len(scene.objects)}; rasterize this scene")
+    effects = scene_effects(scene) if effects is None else _check_effects(scene, effects)
+    return _shade_compiled(scene, fragments, effects)
+
+
+def render(scene, *, effects: tuple[ShadeEffects, ...] | None = None) -> Float[Array, "H W 4"]:
+    """Render `scene` to an (H, W, 4) RGBA image, row 0 at the top.
+
+    `== shade_fragments(scene, rasterize(scene), effects=effects)`.
+    """
+    return shade_fragments(scene, rasterize(scene), effects=effects)

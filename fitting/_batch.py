@@ -1,0 +1,196 @@
+"""`fit_batch`: many independent fits of one structure, vmapped and spread over local devices.
+
+Each batch item is one fit (its own targets, masks, weights, and optionally its own start
+scene); all items share the structure (free paths, effects, image sizes), so one program is
+compiled for the whole batch: `jax.vmap` of the single fit (solver loop included; a finished
+item idles until the last one stops). With several local devices the batch axis is sharded
+over all of them with `jax.sharding.NamedSharding(Mesh(devices, ("batch",)), P("batch"))`
+(the batch padded to a multiple of the device count); shared inputs (cached fragments, the
+common scene) are replicated. The same code runs on one CPU, many GPUs, or
+`XLA_FLAGS=--xla_force_host_platform_device_count=N`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from difflight._tracing import count_trace
+
+from ._fit import (RMS_TOL, Config, _block, _targets_list, build_result, prepare, solve_core,
+                   warm_core)
+from ._result import FitResult
+from ._solve import ProgressHook, compiled
+from ._solvers import is_least_squares, make_solver
+from ._uncertainty import NOISE_8BIT
+
+__all__ = ["fit_batch", "BatchFitResult"]
+
+
+@dataclasses.dataclass
+class BatchFitResult:
+    """What `fit_batch` returns: one `FitResult` per item, and the batch's timings.
+
+    `compile_time` and `solve_time` are for the whole batch (each item's own fields repeat
+    them); `devices` is the number of devices the batch was spread over.
+    """
+
+    results: list[FitResult]
+    compile_time: float
+    solve_time: float
+    devices: int
+    sharding: object = None
+
+    def __len__(self):
+        return len(self.results)
+
+    def __getitem__(self, i) -> FitResult:
+        return self.results[i]
+
+    def __iter__(self):
+        return iter(self.results)
+
+    @property
+    def success(self) -> np.ndarray:
+        return np.asarray([r.success for r in self.results])
+
+    def summary(self) -> str:
+        ok = int(self.success.sum())
+        rms = np.asarray([r.rms for r in self.results])
+        return (f"{len(self)} fits on {self.devices} device(s): {ok} succeeded; RMS residual "
+                f"median {np.median(rms):.3g}, max {np.max(rms):.3g}; compile "
+                f"{self.compile_time:.3f} s, solve {self.solve_time:.3f} s")
+
+
+def _batch_solve_program(tree):
+    count_trace("fit_batch")
+    st, cfg, solver, shared, batched = tree
+
+    def one(b):
+        return solve_core(st, cfg, solver, {**shared, **b["data"]}, b["z0"])
+
+    return jax.vmap(one)(batched)
+
+
+def _batch_warm_program(tree):
+    count_trace("fit_batch_warm_start")
+    st, grid, shared, batched = tree
+
+    def one(b):
+        return warm_core(st, grid, {**shared, **b["data"]}, b["z0"])[0]
+
+    return jax.vmap(one)(batched)
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def _place(tree, sharding):
+    return jax.tree_util.tree_map(
+        lambda x: jax.device_put(x, sharding) if isinstance(x, jax.Array) else x, tree)
+
+
+def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="lm", *,
+              rtol: float = 1e-8, atol: float = 1e-8, max_steps: int = 100, masks=None,
+              weights=None, views=None, progress: Callable | None = None,
+              warm_start: bool | str = True, learning_rate: float = 1e-2,
+              spot_softness: float = 0.02, rms_tol: float | None = RMS_TOL,
+              noise: float | None = NOISE_8BIT, uncertainty: bool = True, devices=None,
+              backend=None) -> BatchFitResult:
+    """Fit B independent items at once (same structure), sharded over `devices`.
+
+    **Arguments** (as `fit`, per item):
+
+    - `scenes`: one start `Scene` for all items, or a list of B scenes of one structure (their
+      geometry may differ: each item is then rasterised on its own).
+    - `targets`: a (B, H, W, C) array or a list of B items, each one image or a list of T
+      images (one per view; `views` is shared by all items).
+    - `masks`, `weights`: None or a list of B entries, each what `fit` takes.
+    - `devices`: the devices to spread the batch over (default: all local devices).
+    - `progress(step, loss, elapsed)`: called with per-item arrays of steps and losses.
+
+    **Returns:** a `BatchFitResult`.
+    """
+    opt = make_solver(solver, rtol, atol, learning_rate)
+    solver_name = solver if isinstance(solver, str) else type(solver).__name__
+    items = _targets_list(targets)
+    B = len(items)
+    if B == 0:
+        raise ValueError("fit_batch: no targets")
+    shared_scene = not isinstance(scenes, list | tuple)
+    scene_list = [scenes] * B if shared_scene else list(scenes)
+    if len(scene_list) != B:
+        raise ValueError(f"fit_batch: {len(scene_list)} scenes for {B} targets")
+    masks_l = [None] * B if masks is None else list(masks)
+    weights_l = [None] * B if weights is None else list(weights)
+    if len(masks_l) != B or len(weights_l) != B:
+        raise ValueError("fit_batch: give one mask and one weight entry per item")
+
+    problems = []
+    for b in range(B):
+        problems.append(prepare(scene_list[b], items[b], free, views=views, masks=masks_l[b],
+                                weights=weights_l[b], backend=backend,
+                                spot_softness=spot_softness,
+                                reuse=problems[0] if shared_scene and b else None))
+    st = problems[0].structure
+    for b, p in enumerate(problems[1:], 1):
+        if p.structure != st:
+            raise ValueError(f"fit_batch: item {b} has another structure than item 0 (free "
+                             "paths, effects, image sizes or views differ); fit it apart")
+    per_item = ("targets", "weights") if shared_scene else tuple(problems[0].data)
+    shared = {k: v for k, v in problems[0].data.items() if k not in per_item}
+    batched = dict(data=_stack([{k: p.data[k] for k in per_item} for p in problems]),
+                   z0=jnp.stack([p.z0 for p in problems]))
+
+    devices = list(jax.local_devices() if devices is None else devices)
+    n_dev = len(devices)
+    sharding = None
+    if n_dev > 1:
+        pad = (-B) % n_dev
+        if pad:
+            batched = jax.tree_util.tree_map(
+                lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), batched)
+        mesh = Mesh(np.asarray(devices), ("batch",))
+        sharding = NamedSharding(mesh, P("batch"))
+        batched = _place(batched, sharding)
+        shared = _place(shared, NamedSharding(mesh, P()))
+
+    compile_time = warm_time = 0.0
+    if warm_start:
+        tree = (st, warm_start is True or warm_start == "grid", shared, batched)
+        exe, c = compiled("fit_batch_warm_start", _batch_warm_program, tree)
+        compile_time += c
+        t0 = time.perf_counter()
+        z0 = jax.block_until_ready(exe(tree))
+        warm_time = time.perf_counter() - t0
+        batched = dict(batched, z0=z0)
+    cfg = Config(max_steps=max_steps, least_squares=is_least_squares(opt),
+                 progress=progress is not None, uncertainty=uncertainty)
+    tree = (st, cfg, opt, shared, batched)
+    exe, c = compiled("fit_batch", _batch_solve_program, tree)
+    compile_time += c
+    t0 = time.perf_counter()
+    if progress is not None:
+        ProgressHook.begin(progress)
+    try:
+        out = _block(exe(tree))
+    finally:
+        ProgressHook.end()
+    solve_time = time.perf_counter() - t0 + warm_time
+    results = []
+    for b in range(B):
+        ob = {k: v[b] for k, v in out.items()}
+        results.append(build_result(problems[b], ob, solver_name=solver_name, rms_tol=rms_tol,
+                                    noise=noise, compile_time=compile_time,
+                                    solve_time=solve_time, warm_time=warm_time,
+                                    scene=scene_list[b], views=views))
+    return BatchFitResult(results=results, compile_time=compile_time, solve_time=solve_time,
+                          devices=n_dev, sharding=sharding)

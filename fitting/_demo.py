@@ -1,0 +1,84 @@
+"""`fit-material --demo`: the bundled example, and how its files were made.
+
+The example lives inside the package (`fitting/examples/`):
+
+- `demo_truth.json`: a 48 x 48 torus under one point light with a plastic-like material
+  (k_a, k_d, k_s, shininess = 40), rasterised in hard mode, Phong shading;
+- `demo_target.png`: its render (8 bit, as a GL framebuffer stores it; alpha = coverage);
+- `demo_scene.json`: the same scene with GL's default material and a little specular, the
+  start of the fit.
+
+`fit-material --demo [FOLDER]` copies the start scene and the target into FOLDER (default
+`./difflight-demo/`) and runs the same fit as
+
+    fit-material FOLDER/scene.json FOLDER/target.png --out FOLDER/fitted.json
+        --report FOLDER/report.json --render FOLDER/fitted.png
+        --residual FOLDER/residual.png --plot FOLDER/convergence.png
+
+`python -m fitting._demo` re-renders `demo_target.png` from `demo_truth.json`.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+
+from difflight._errors import UserError
+
+__all__ = ["EXAMPLES", "DEMO_SCENE", "DEMO_TRUTH", "DEMO_TARGET", "prepare_demo",
+           "render_demo_target"]
+
+EXAMPLES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "examples")
+DEMO_SCENE = os.path.join(EXAMPLES, "demo_scene.json")
+DEMO_TRUTH = os.path.join(EXAMPLES, "demo_truth.json")
+DEMO_TARGET = os.path.join(EXAMPLES, "demo_target.png")
+
+# Output option -> file name inside the demo folder.
+DEMO_OUTPUTS = {"out": "fitted.json", "report": "report.json", "render": "fitted.png",
+                "residual": "residual.png", "plot": "convergence.png"}
+
+
+def prepare_demo(args) -> None:
+    """Copy the example into `args.demo` and point the inputs and outputs of `args` there."""
+    if args.inputs:
+        raise UserError("--demo fits the bundled example and takes no scene or target",
+                        key="--demo", fix="drop " + " ".join(args.inputs))
+    folder = args.demo
+    if os.path.exists(folder) and not os.path.isdir(folder):
+        raise UserError("exists and is not a folder", file=folder, key="--demo",
+                        fix="give another folder name")
+    for path in (DEMO_SCENE, DEMO_TARGET):
+        if not os.path.isfile(path):  # pragma: no cover - a broken installation
+            raise UserError("the bundled example is missing from the installation",
+                            file=path, fix="reinstall difflight")
+    try:
+        os.makedirs(folder, exist_ok=True)
+        scene, target = os.path.join(folder, "scene.json"), os.path.join(folder, "target.png")
+        shutil.copyfile(DEMO_SCENE, scene)
+        shutil.copyfile(DEMO_TARGET, target)
+    except OSError as e:
+        raise UserError(f"cannot write the demo folder ({e.strerror})", file=folder,
+                        fix="give a folder you can write to") from None
+    args.inputs = [scene, target]
+    for opt, name in DEMO_OUTPUTS.items():
+        if getattr(args, opt) is None:
+            setattr(args, opt, os.path.join(folder, name))
+    outs = " ".join(f"--{opt} {getattr(args, opt)}" for opt in DEMO_OUTPUTS)
+    print(f"demo: fitting the bundled example, the same as:\n  fit-material {scene} {target} "
+          f"{outs}", file=sys.stderr)
+
+
+def render_demo_target(truth: str = DEMO_TRUTH, target: str = DEMO_TARGET) -> None:
+    """Render the truth scene to the 8-bit target image (how `demo_target.png` was made)."""
+    import numpy as np
+
+    import difflight as dl
+    from difflight._scene_io import load_scene
+
+    dl.save_image(target, np.asarray(dl.render(load_scene(truth))), bits=8)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    render_demo_target()
+    print(f"wrote {DEMO_TARGET}")

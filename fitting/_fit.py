@@ -1,0 +1,482 @@
+"""`fit`: recover free scene parameters from target images with an optimistix solver.
+
+The residual is per pixel and channel, `r = w * (render(scene(x)) - target)` over RGB (and
+alpha where an alpha component is free), concatenated over all targets, so least-squares
+solvers (LM, GN, Dogleg) see its structure; minimisers (BFGS, Adam) get `0.5 * sum(r^2)`.
+
+**Fast path.** When only shading fields are free (materials, lights, light model, background),
+visibility does not change: each view is rasterised once, outside the compiled program
+(`difflight.rasterize`), and the residual re-shades the cached `Fragments`
+(`difflight.shade_fragments`). Effects (`difflight.scene_effects(scene, free=paths)`) are
+derived outside too, so the compiled residual is pure shading of only the terms the scene uses.
+Free geometry, camera or raster fields use `difflight.render` each evaluation.
+
+**Views.** Each target has a scene: `views[t]` is a `Scene` (the free values are written into
+it at the same paths, everything else is its own: camera, lights, size) or a function
+`scene -> Scene` applied to the scene with the current values (e.g. `lambda s: eqx.tree_at(
+lambda s: s.camera, s, cam2)`). Without `views`, every target is compared with `scene`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from difflight._tracing import count_trace
+
+from . import _free as F
+from ._result import FitResult, ParameterRow
+from ._solve import ProgressHook, compiled, solve_loop
+from ._solvers import extra_message, is_least_squares, make_solver, result_message, result_name
+from ._uncertainty import NOISE_8BIT, analyse
+from ._warmstart import warm_start as _warm_start
+
+__all__ = ["fit", "Backend", "default_backend", "prepare", "Problem"]
+
+RMS_TOL = 1.0 / 255.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Backend:
+    """The four renderer entry points `fit` uses (difflight's by default).
+
+    A custom differentiable forward model can be fitted by passing one with the same contract.
+    """
+
+    rasterize: Callable
+    shade_fragments: Callable
+    render: Callable
+    scene_effects: Callable
+
+
+_DEFAULT: list = []
+
+
+def default_backend() -> Backend:
+    """difflight's `rasterize`, `shade_fragments`, `render` and `scene_effects`."""
+    if not _DEFAULT:
+        import difflight as dl
+
+        missing = [n for n in ("rasterize", "shade_fragments", "render", "scene_effects")
+                   if not hasattr(dl, n)]
+        if missing:
+            raise RuntimeError("difflight does not provide " + ", ".join(missing)
+                               + " (the renderer is not installed); fitting needs it")
+        _DEFAULT.append(Backend(dl.rasterize, dl.shade_fragments, dl.render, dl.scene_effects))
+    return _DEFAULT[0]
+
+
+# --- the problem: static structure and dynamic data ---------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class Structure:
+    """Everything that decides the compiled program (static, hashable)."""
+
+    params: tuple[F.FreeParam, ...]
+    effects: tuple  # per target: what backend.scene_effects returned
+    view_fns: tuple  # per target: None (a Scene in data) or a callable
+    fast: bool
+    channels: tuple[tuple[int, ...], ...]  # per target
+    backend: Backend
+
+
+@dataclasses.dataclass
+class Problem:
+    """A fit prepared on the host: `structure` (static) and `data` (arrays) for the program."""
+
+    structure: Structure
+    data: dict
+    z0: jax.Array
+    x0: list
+    m: int
+    prepare_time: float
+
+
+def _image_array(t, dtype, what: str) -> np.ndarray:
+    a = np.asarray(t)
+    if a.dtype == np.uint8:
+        a = a / 255.0
+    elif a.dtype == np.uint16:
+        a = a / 65535.0
+    a = np.asarray(a, np.float64)
+    if a.ndim != 3 or a.shape[-1] not in (3, 4):
+        raise ValueError(f"{what} must be an image of shape (H, W, 3) or (H, W, 4), got shape "
+                         f"{a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{what} contains NaN or inf; give finite pixel values")
+    return a
+
+
+def _targets_list(targets) -> list:
+    if isinstance(targets, np.ndarray | jax.Array) and np.ndim(targets) == 4:
+        return list(targets)
+    if isinstance(targets, np.ndarray | jax.Array):
+        return [targets]
+    return list(targets)
+
+
+def _per_target(x, n: int, what: str) -> list:
+    """One entry per target: None, a number for all, a list, or a stacked (T, ...) array."""
+    if x is None:
+        return [None] * n
+    if np.isscalar(x):
+        return [x] * n
+    if isinstance(x, list | tuple):
+        if len(x) != n:
+            raise ValueError(f"{what}: got {len(x)} for {n} targets; give one per target")
+        return list(x)
+    if n == 1:
+        return [x]
+    a = np.asarray(x)
+    if a.shape[0] == n:
+        return list(a)
+    raise ValueError(f"{what}: give one per target ({n} targets), as a list")
+
+
+def _weight_array(mask, weight, shape, n_ch: int, t: int) -> np.ndarray:
+    H, W = shape
+    w = np.ones((H, W, n_ch))
+    if mask is not None:
+        m = np.asarray(mask)
+        if m.ndim == 3 and m.shape[-1] == 1:
+            m = m[..., 0]
+        if m.shape != (H, W):
+            raise ValueError(f"masks[{t}] has shape {m.shape}; it must be (H, W) = {(H, W)}")
+        w = w * (m.astype(np.float64) > 0)[..., None] if m.dtype == bool else w * np.asarray(
+            m, np.float64)[..., None]
+    if weight is not None:
+        g = np.asarray(weight, np.float64)
+        if g.ndim == 0:
+            g = np.full((H, W, 1), float(g))
+        elif g.ndim == 2:
+            g = g[..., None]
+        if g.shape[:2] != (H, W) or g.shape[-1] not in (1, n_ch, 3, 4):
+            raise ValueError(f"weights[{t}] has shape {g.shape}; give a number, (H, W) or "
+                             f"(H, W, C) with (H, W) = {(H, W)}")
+        if g.shape[-1] != 1:
+            g = g[..., :n_ch] if g.shape[-1] >= n_ch else np.concatenate(
+                [g, g[..., -1:]], axis=-1)
+        if not np.all(np.isfinite(g)) or np.any(g < 0):
+            raise ValueError(f"weights[{t}] must be finite and >= 0")
+        w = w * g
+    return w
+
+
+def _channels(params, target_channels: int) -> tuple[int, ...]:
+    """RGB, plus alpha when a colour's alpha component is free and the target has alpha."""
+    alpha = any("a" in p.labels for p in params
+                if p.keys[-1] in ("ambient", "diffuse", "specular", "emission"))
+    return (0, 1, 2, 3) if alpha and target_channels == 4 else (0, 1, 2)
+
+
+def _check_same(params, other, t):
+    if tuple(p.path for p in params) != tuple(p.path for p in other) or tuple(
+            p.components for p in params) != tuple(p.components for p in other):
+        raise ValueError(f"views[{t}] does not have the free parameters the scene has "
+                         "(same number of objects and lights needed at the free paths)")
+
+
+def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
+            backend: Backend | None = None, spot_softness: float = 0.02,
+            reuse: Problem | None = None) -> Problem:
+    """Validate inputs, rasterise once (fast path), derive effects: everything outside the jit.
+
+    `reuse`: a Problem of the same scene and views whose effects and fragments are taken
+    as they are (only targets, masks and weights are new).
+    """
+    t_start = time.perf_counter()
+    backend = backend or default_backend()
+    tlist = _targets_list(targets)
+    if not tlist:
+        raise ValueError("no targets: give at least one image")
+    T = len(tlist)
+    params = F.parse_free(scene, free)
+    dtype = F.dtype_of(scene)
+    x0 = F.start_values(scene, params)
+    z0, consts = F.to_internal(params, x0, dtype)
+    vlist = [None] * T if views is None else list(views)
+    if len(vlist) != T:
+        raise ValueError(f"views: got {len(vlist)} for {T} targets; give one view per target")
+    masks_l = _per_target(masks, T, "masks")
+    weights_l = _per_target(weights, T, "weights")
+
+    paths = tuple(p.path for p in params)
+    fast = all(p.shading for p in params)
+    view_fns, view_scenes, frags, effects, tgts, wts, chans = [], [], [], [], [], [], []
+    m = 0
+    for t, (tgt, v) in enumerate(zip(tlist, vlist, strict=True)):
+        if v is None:
+            vs, fn = scene, None
+        elif callable(v) and not hasattr(v, "objects"):
+            vs, fn = v(scene), v
+        else:
+            vs, fn = v, None
+            _check_same(params, F.parse_free(vs, list(paths)), t)
+            vs = F.set_values(vs, params, [jnp.asarray(x, dtype) for x in x0])
+        img = _image_array(tgt, dtype, f"targets[{t}]" if T > 1 else "target")
+        if img.shape[:2] != (vs.height, vs.width):
+            raise ValueError(f"target {t} is {img.shape[1]}x{img.shape[0]} (WxH) but its scene "
+                             f"renders {vs.width}x{vs.height}; resize one of them")
+        ch = _channels(params, img.shape[-1])
+        w = _weight_array(masks_l[t], weights_l[t], img.shape[:2], len(ch), t)
+        m += int(np.count_nonzero(np.broadcast_to(w, img.shape[:2] + (len(ch),))))
+        if reuse is not None:
+            effects.append(reuse.structure.effects[t])
+            frags.append(reuse.data["frags"][t])
+        else:
+            eff = backend.scene_effects(vs, free=paths)
+            if any(p.keys[-1] == "spot_cutoff" for p in params):
+                eff = tuple(dataclasses.replace(e, spot_softness=float(spot_softness))
+                            for e in eff)
+            effects.append(tuple(eff))
+            frags.append(backend.rasterize(vs) if fast else None)
+        view_fns.append(fn)
+        view_scenes.append(None if fn is not None else (None if v is None else vs))
+        tgts.append(jnp.asarray(img, dtype))
+        wts.append(jnp.asarray(w, dtype))
+        chans.append(ch)
+    structure = Structure(params=params, effects=tuple(effects), view_fns=tuple(view_fns),
+                          fast=fast, channels=tuple(chans), backend=backend)
+    data = dict(scene=scene, views=tuple(view_scenes), frags=tuple(frags), targets=tuple(tgts),
+                weights=tuple(wts), consts=consts)
+    return Problem(structure=structure, data=data, z0=z0, x0=x0, m=m,
+                   prepare_time=time.perf_counter() - t_start)
+
+
+# --- the compiled residual and program -----------------------------------------------------------
+
+def model_residual(st: Structure, data: dict, values: list):
+    """The weighted residual vector for the scene-unit values of the free components."""
+    out = []
+    main = None
+    for t in range(len(st.effects)):
+        fn = st.view_fns[t]
+        if fn is not None:
+            if main is None:
+                main = F.set_values(data["scene"], st.params, values)
+            sc = fn(main)
+        else:
+            base = data["views"][t] if data["views"][t] is not None else data["scene"]
+            sc = F.set_values(base, st.params, values)
+        if st.fast:
+            img = st.backend.shade_fragments(sc, data["frags"][t], effects=st.effects[t])
+        else:
+            img = st.backend.render(sc, effects=st.effects[t])
+        ch = list(st.channels[t])
+        tgt = data["targets"][t]
+        r = (img[..., ch] - tgt[..., ch]) * data["weights"][t]
+        out.append(r.reshape(-1))
+    return jnp.concatenate(out)
+
+
+def residual_of_z(st: Structure, data: dict, z):
+    return model_residual(st, data, F.to_scene(st.params, data["consts"], z))
+
+
+def saturated_mask(st: Structure, data: dict):
+    out = []
+    for t in range(len(st.effects)):
+        tgt = data["targets"][t][..., list(st.channels[t])]
+        out.append((tgt >= 1.0 - 1e-6).reshape(-1))
+    return jnp.concatenate(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Static settings of the solve program."""
+
+    max_steps: int
+    least_squares: bool
+    progress: bool
+    uncertainty: bool
+
+
+def _flat(values):
+    return jnp.concatenate([jnp.reshape(v, (-1,)) for v in values])
+
+
+def solve_program(tree):
+    """The compiled fit (trace counter "fit")."""
+    count_trace("fit")
+    return solve_core(*tree)
+
+
+def solve_core(st: Structure, cfg: Config, solver, data: dict, z0):
+    """Solver loop, final residual, the Jacobian's R factor and the chart Jacobian G."""
+    y, n, res, hist, phist = solve_loop(
+        solver, lambda z, d: residual_of_z(st, d, z), z0, data,
+        least_squares=cfg.least_squares, max_steps=cfg.max_steps,
+        to_params=lambda z: _flat(F.to_scene(st.params, data["consts"], z)), progress=cfg.progress)
+    x = F.to_scene(st.params, data["consts"], y)
+    r = residual_of_z(st, data, y)
+    out = dict(z=y, x=_flat(x), steps=n, code=res._value, history=hist, param_history=phist,
+               rss=jnp.sum(r * r))
+    if cfg.uncertainty:
+        n_local = sum(p.n_local for p in st.params)
+        zero = jnp.zeros((n_local,), y.dtype)
+        J = jax.jacfwd(lambda d: model_residual(st, data, F.local_to_scene(st.params, x, d)))(zero)
+        if J.shape[0] < n_local:
+            J = jnp.concatenate([J, jnp.zeros((n_local - J.shape[0], n_local), J.dtype)])
+        out["R"] = jnp.linalg.qr(J, mode="r")
+        out["G"] = jax.jacfwd(lambda d: _flat(F.local_to_scene(st.params, x, d)))(zero)
+    return out
+
+
+def warm_program(tree):
+    """The compiled warm start (trace counter "fit_warm_start")."""
+    count_trace("fit_warm_start")
+    return warm_core(*tree)
+
+
+def warm_core(st: Structure, grid: bool, data: dict, z0):
+    return _warm_start(lambda z: residual_of_z(st, data, z), z0, saturated_mask(st, data),
+                       st.params, grid=grid)
+
+
+# --- results ---------------------------------------------------------------------------------
+
+def _block(tree):
+    return jax.tree_util.tree_map(lambda a: np.asarray(a), jax.block_until_ready(tree))
+
+
+def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, noise,
+                 compile_time: float, solve_time: float, warm_time: float, scene,
+                 views) -> FitResult:
+    """Host side: fitted scenes, the parameter table, uncertainty, verdict."""
+    st = problem.structure
+    params = st.params
+    x = np.asarray(out["x"], np.float64)
+    xs, i = [], 0
+    for p in params:
+        xs.append(x[i:i + p.n_comp])
+        i += p.n_comp
+    steps = int(out["steps"])
+    code = int(out["code"])
+    rss = float(out["rss"])
+    m = problem.m
+    rms = float(np.sqrt(rss / m)) if m else float("nan")
+    name, message = result_name(code), result_message(code)
+    success = name == "converged"
+    if success and rms_tol is not None and not rms <= rms_tol:
+        name, success = "target_not_reached", False
+        message = extra_message(name) + f" (RMS {rms:.3g} > rms_tol {rms_tol:.3g})"
+    warnings: list[str] = []
+    if "R" in out:
+        unc = analyse(out["R"], out["G"], F.local_scales(params, xs), rss, m, params,
+                      noise=noise)
+        stderr, und, sigma = unc.stderr, unc.undetermined, unc.sigma
+        warnings += unc.warnings()
+        combos = [c[0] for c in unc.combinations]
+        sv = unc.singular_values
+    else:
+        stderr = np.full(x.shape, np.nan)
+        und = np.zeros(x.shape, bool)
+        sigma, combos, sv = float("nan"), [], np.zeros(0)
+    rows, bound_hits, j = [], [], 0
+    for p, x0p, xp in zip(params, problem.x0, xs, strict=True):
+        hits = F.at_bound(p, xp)
+        for k, nm in enumerate(p.component_names):
+            rows.append(ParameterRow(name=nm, path=p.path, start=float(x0p[k]), value=float(xp[k]),
+                                     stderr=float(stderr[j]), bound=p.bound_text,
+                                     at_bound=bool(hits[k]), undetermined=bool(und[j])))
+            if hits[k]:
+                bound_hits.append(f"{nm} = {xp[k]:g}")
+            j += 1
+    if bound_hits:
+        warnings.append("at a bound of its range: " + ", ".join(bound_hits)
+                        + " (the standard error ignores the bound)")
+    if not success and name not in ("target_not_reached",):
+        warnings.append(f"the solver did not converge: {message}")
+    fitted = F.set_values(scene, params, [jnp.asarray(v) for v in xs])
+    fitted_views = []
+    for t, v in enumerate(views if views is not None else []):
+        if callable(v) and not hasattr(v, "objects"):
+            fitted_views.append(v(fitted))
+        else:
+            fitted_views.append(F.set_values(v, params, [jnp.asarray(a) for a in xs]))
+    hist = np.asarray(out["history"])[:steps]
+    phist = np.asarray(out["param_history"])[:steps]
+    return FitResult(scene=fitted, views=fitted_views, parameters=rows, result=name, code=code,
+                     message=message, success=success, rms=rms, loss=0.5 * rss, n_residuals=m,
+                     steps=steps, compile_time=compile_time, solve_time=solve_time,
+                     warm_start_time=warm_time, history=hist, param_history=phist,
+                     warnings=warnings, undetermined=combos, sigma=sigma, solver=solver_name,
+                     free=tuple(p.path for p in params), singular_values=sv,
+                     prepare_time=problem.prepare_time)
+
+
+# --- the public entry point --------------------------------------------------------------------
+
+def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
+        rtol: float = 1e-8, atol: float = 1e-8, max_steps: int = 100, masks=None, weights=None,
+        views=None, progress: Callable | None = None, warm_start: bool | str = True,
+        learning_rate: float = 1e-2, spot_softness: float = 0.02, rms_tol: float | None = RMS_TOL,
+        noise: float | None = NOISE_8BIT, uncertainty: bool = True,
+        backend: Backend | None = None) -> FitResult:
+    """Fit the free parameters of `scene` so its renders match `targets`.
+
+    **Arguments:**
+
+    - `scene`: the `difflight.Scene` holding the start values (its free fields) and everything
+      held fixed.
+    - `targets`: one image (H, W, 3|4) in [0, 1] (uint8/uint16 are scaled), a list of them, or
+      a (T, H, W, C) array. RGB is compared; alpha only when an alpha component is free.
+    - `free`: paths of the free fields (see `fitting._free`); default the first object's
+      material ambient, diffuse, specular (RGB) and shininess. Unknown paths raise ValueError
+      listing the valid ones.
+    - `solver`: "lm" (default), "gn", "dogleg", "bfgs", "adam" (`learning_rate`), or an
+      optimistix solver. `rtol`, `atol`, `max_steps` as optimistix's; never throws.
+    - `masks`: per target (H, W), zero/False pixels ignored. `weights`: per target a number,
+      (H, W) or (H, W, C), multiplying the residual (1/sigma per pixel; the loss gets w^2).
+    - `views`: per target a `Scene` or a function `scene -> Scene` (see the module docs).
+    - `progress`: `progress(step, loss, elapsed_seconds)`, called on the host after each step.
+    - `warm_start`: True (linear solve for the material colours and a shininess grid),
+      "linear" (no grid) or False. It is kept only if it lowers the loss.
+    - `spot_softness`: when a spot cutoff is free, GL's hard cone edge is replaced by a logistic
+      of this width (in cosine units) so the cutoff has a gradient.
+    - `rms_tol`: a converged fit whose RMS residual exceeds it is reported as
+      "target_not_reached" (not a success); None disables it. Default: one 8-bit step.
+    - `noise`: the per-residual noise floor used to decide undetermined combinations.
+    - `backend`: the renderer entry points (difflight's by default).
+
+    **Returns:** a `FitResult`. A NaN/inf start value raises ValueError.
+    """
+    if not isinstance(max_steps, int) or max_steps < 1:
+        raise ValueError(f"max_steps = {max_steps!r} must be a positive integer")
+    if warm_start not in (True, False, "linear", "grid"):
+        raise ValueError(f"warm_start = {warm_start!r}; use True, 'linear' or False")
+    opt = make_solver(solver, rtol, atol, learning_rate)
+    solver_name = solver if isinstance(solver, str) else type(solver).__name__
+    problem = prepare(scene, targets, free, views=views, masks=masks, weights=weights,
+                      backend=backend, spot_softness=spot_softness)
+    st = problem.structure
+    compile_time = warm_time = 0.0
+    z0 = problem.z0
+    if warm_start:
+        tree = (st, warm_start is True or warm_start == "grid", problem.data, z0)
+        exe, c = compiled("fit_warm_start", warm_program, tree)
+        compile_time += c
+        t0 = time.perf_counter()
+        z0, _ = jax.block_until_ready(exe(tree))
+        warm_time = time.perf_counter() - t0
+    cfg = Config(max_steps=max_steps, least_squares=is_least_squares(opt),
+                 progress=progress is not None, uncertainty=uncertainty)
+    tree = (st, cfg, opt, problem.data, z0)
+    exe, c = compiled("fit", solve_program, tree)
+    compile_time += c
+    t0 = time.perf_counter()
+    if progress is not None:
+        ProgressHook.begin(progress)
+    try:
+        out = _block(exe(tree))
+    finally:
+        ProgressHook.end()
+    solve_time = time.perf_counter() - t0 + warm_time
+    return build_result(problem, out, solver_name=solver_name, rms_tol=rms_tol, noise=noise,
+                        compile_time=compile_time, solve_time=solve_time, warm_time=warm_time,
+                        scene=scene, views=views)

@@ -1,0 +1,163 @@
+"""The solver loop, compiled once per structure, with per-step history and a progress hook.
+
+**Why our own loop.** `optimistix.least_squares` runs `solver.init`, then `solver.step` /
+`solver.terminate` in a `while_loop`. We run exactly that loop ourselves (the lower-level API,
+`throw=False` semantics: a failure is a result code), inside one compiled program, because it
+lets every step write its loss and its parameters into preallocated history buffers, and call a
+host progress hook with `jax.debug.callback` (only when one is given: the hook is static, so a
+fit with a hook and one without are two programs). The whole solve is one dispatch: no
+host round trip per step, so it runs the same under `vmap` and on accelerators.
+
+**Compile apart.** Programs are compiled ahead of time (`jax.jit(...).lower(...).compile()`),
+cached by the static part of their inputs and the shapes, dtypes and shardings of the arrays,
+so the compile time is measured on its own and a repeated fit of the same structure reuses
+the executable (`trace_count("fit")` counts the traces).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+import optimistix as optx
+
+__all__ = ["solve_loop", "compiled", "ProgressHook"]
+
+_CACHE: dict = {}
+
+
+def _aval_key(x):
+    sharding = getattr(x, "sharding", None)
+    return (tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)),
+            sharding if sharding is not None and getattr(x, "committed", True) else None)
+
+
+def compiled(name: str, fun: Callable, tree) -> tuple[Callable, float]:
+    """An executable of `fun(tree)` for the structure of `tree`, and the seconds spent compiling
+    it now (0.0 when it came from the cache).
+
+    The arrays of `tree` are the executable's inputs; everything else (static fields, effects,
+    solvers, functions) is part of the program and of the cache key.
+    """
+    dyn, stat = eqx.partition(tree, eqx.is_array)
+    dyn_leaves, dyn_def = jtu.tree_flatten(dyn)
+    stat_leaves, stat_def = jtu.tree_flatten(stat)
+    try:
+        key = (name, fun, stat_def, tuple(stat_leaves), dyn_def,
+               tuple(_aval_key(x) for x in dyn_leaves))
+        hash(key)
+    except TypeError as e:  # pragma: no cover - an unhashable static leaf
+        raise TypeError(f"cannot cache the compiled {name} program: {e}") from None
+    hit = _CACHE.get(key)
+    if hit is not None:
+        return hit, 0.0
+
+    def run(d):
+        return fun(eqx.combine(d, stat))
+
+    t0 = time.perf_counter()
+    exe = jax.jit(run).lower(dyn).compile()
+    seconds = time.perf_counter() - t0
+
+    def call(tree_now):
+        d = eqx.filter(tree_now, eqx.is_array)
+        return exe(d)
+
+    _CACHE[key] = call
+    return call, seconds
+
+
+class ProgressHook:
+    """Routes `jax.debug.callback` calls from a running program to the user's `progress`.
+
+    `progress(step, loss, elapsed)` is called on the host after every solver step, with the
+    seconds since the solve started. Only one fit runs at a time per process thread.
+    """
+
+    current: Callable | None = None
+    start: float = 0.0
+
+    @classmethod
+    def emit(cls, step, loss):
+        if cls.current is not None:
+            cls.current(step, loss, time.perf_counter() - cls.start)
+
+    @classmethod
+    def begin(cls, fn):
+        cls.current, cls.start = fn, time.perf_counter()
+
+    @classmethod
+    def end(cls):
+        cls.current = None
+
+
+def _emit(step, loss):
+    ProgressHook.emit(step, loss)
+
+
+def _allfinite(y):
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jtu.tree_leaves(y)]
+    return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
+
+
+def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps: int,
+               to_params: Callable, progress: bool):
+    """Run `solver` from `y0` on `residual_fn(y, args) -> residual vector` (inside a jit).
+
+    Least-squares solvers see the residual vector, minimisers `0.5 * sum(r^2)`.
+    Returns `(y, steps, result, loss_history, param_history)`; entry k of the histories is the
+    loss (and `to_params(y)`) at the point step k + 1 evaluated (the accepted point for LM,
+    GN, Dogleg, BFGS). Unused entries are NaN.
+    """
+    if least_squares:
+        def fn(y, a):
+            r = residual_fn(y, a)
+            return r, 0.5 * jnp.sum(r * r)
+    else:
+        def fn(y, a):
+            r = residual_fn(y, a)
+            loss = 0.5 * jnp.sum(r * r)
+            return loss, loss
+
+    loss_at_input = isinstance(solver, optx.OptaxMinimiser)
+    fn = eqx.filter_closure_convert(fn, y0, args)
+    f_struct, aux_struct = fn.out_struct
+    options: dict = {}
+    tags = frozenset()
+    state = solver.init(fn, y0, args, options, f_struct, aux_struct, tags)
+    terminate, result = solver.terminate(fn, y0, args, options, state, tags)
+    dyn_state, static_state = eqx.partition(state, eqx.is_array)
+    p0 = to_params(y0)
+    hist = jnp.full((max_steps,), jnp.nan, y0.dtype)
+    phist = jnp.full((max_steps,) + p0.shape, jnp.nan, p0.dtype)
+
+    def cond(carry):
+        _, n, _, term, res, _, _ = carry
+        return (~term) & (res == optx.RESULTS.successful) & (n < max_steps)
+
+    def body(carry):
+        y, n, dyn, _, _, hist, phist = carry
+        st = eqx.combine(static_state, dyn)
+        new_y, new_st, loss = solver.step(fn, y, args, options, st, tags)
+        term, res = solver.terminate(fn, new_y, args, options, new_st, tags)
+        finite = _allfinite(new_y)
+        res = optx.RESULTS.where(finite, res, optx.RESULTS.nonfinite)
+        new_dyn, _ = eqx.partition(new_st, eqx.is_array)
+        hist = hist.at[n].set(loss)
+        # The loss an optax step returns is the one at its input point; the others return the
+        # accepted point and its loss.
+        phist = phist.at[n].set(to_params(y if loss_at_input else new_y))
+        new_y = jtu.tree_map(lambda a, b: jnp.where(finite, a, b), new_y, y)
+        if progress:
+            jax.debug.callback(_emit, n + 1, loss)
+        return new_y, n + 1, new_dyn, term, res, hist, phist
+
+    carry = (y0, jnp.array(0), dyn_state, terminate, result, hist, phist)
+    y, n, _, term, res, hist, phist = jax.lax.while_loop(cond, body, carry)
+    res = optx.RESULTS.where((res == optx.RESULTS.successful) & ~term,
+                             optx.RESULTS.nonlinear_max_steps_reached, res)
+    return y, n, res, hist, phist

@@ -1,0 +1,101 @@
+"""Solver names -> optimistix solvers, and optimistix result codes -> short names and messages.
+
+| name | solver | sees |
+|---|---|---|
+| "lm" (default) | `optimistix.LevenbergMarquardt` | the residual vector (per pixel and channel) |
+| "gn" | `optimistix.GaussNewton` | the residual vector |
+| "dogleg" | `optimistix.Dogleg` | the residual vector |
+| "bfgs" | `optimistix.BFGS` | the loss `0.5 * sum(r^2)` |
+| "adam" | `optimistix.OptaxMinimiser(optax.adam(learning_rate))` | the loss |
+
+Any `optimistix.AbstractLeastSquaresSolver` or `AbstractMinimiser` instance is accepted too.
+Solvers are cached per (name, rtol, atol, learning_rate) so repeated fits reuse one compiled
+program (an optax transformation is a pair of closures, compared by identity).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import optax
+import optimistix as optx
+
+__all__ = ["make_solver", "is_least_squares", "result_name", "result_message", "SOLVERS"]
+
+SOLVERS = ("lm", "gn", "dogleg", "bfgs", "adam")
+
+
+@functools.lru_cache(maxsize=64)
+def _named(name: str, rtol: float, atol: float, learning_rate: float):
+    if name == "lm":
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    if name == "gn":
+        return optx.GaussNewton(rtol=rtol, atol=atol)
+    if name == "dogleg":
+        return optx.Dogleg(rtol=rtol, atol=atol)
+    if name == "bfgs":
+        return optx.BFGS(rtol=rtol, atol=atol)
+    if name == "adam":
+        return optx.OptaxMinimiser(optax.adam(learning_rate), rtol=rtol, atol=atol)
+    raise AssertionError(name)
+
+
+def make_solver(solver, rtol: float, atol: float, learning_rate: float = 1e-2):
+    """The optimistix solver for a name in `SOLVERS`, or `solver` itself if it is one."""
+    if isinstance(solver, optx.AbstractLeastSquaresSolver | optx.AbstractMinimiser):
+        return solver
+    if not isinstance(solver, str) or solver.lower() not in SOLVERS:
+        raise ValueError(f"unknown solver {solver!r}; use one of " + ", ".join(SOLVERS)
+                         + " or an optimistix least-squares solver or minimiser")
+    for n, v in (("rtol", rtol), ("atol", atol), ("learning_rate", learning_rate)):
+        if not (isinstance(v, int | float) and v >= 0 and v == v and v != float("inf")):
+            raise ValueError(f"{n} = {v!r} must be a finite number >= 0")
+    return _named(solver.lower(), float(rtol), float(atol), float(learning_rate))
+
+
+def is_least_squares(solver) -> bool:
+    """True for solvers that see the residual vector (LM, GN, Dogleg)."""
+    return isinstance(solver, optx.AbstractLeastSquaresSolver) and not isinstance(
+        solver, optx.AbstractMinimiser)
+
+
+def _names() -> dict[int, str]:
+    return {int(item._value): name for name, item in optx.RESULTS._name_to_item.items()}
+
+
+_SHORT = {
+    "successful": "converged",
+    "nonlinear_max_steps_reached": "max_steps",
+    "max_steps_reached": "linear_max_steps",
+    "nonlinear_divergence": "diverged",
+    "nonfinite": "nonfinite",
+}
+
+_MESSAGES = {
+    "converged": "converged: the step and the change of the residual fell below rtol/atol",
+    "max_steps": "stopped at max_steps without meeting rtol/atol; the result is the best "
+                 "point so far (raise max_steps, loosen rtol/atol or start closer)",
+    "diverged": "the solver diverged; start closer or use 'lm'",
+    "nonfinite": "non-finite values (NaN or inf) appeared during the solve; the last finite "
+                 "point is reported",
+    "target_not_reached": "the solver converged, but the RMS residual exceeds rms_tol: the "
+                          "model cannot reproduce the target with these free parameters",
+}
+
+
+def result_name(code: int) -> str:
+    """A short name for an optimistix result code: converged, max_steps, diverged, ..."""
+    name = _names().get(int(code), f"code_{int(code)}")
+    return _SHORT.get(name, name)
+
+
+def result_message(code: int) -> str:
+    """A one-line explanation of a result code (optimistix's own text where it has one)."""
+    short = result_name(code)
+    if short in _MESSAGES:
+        return _MESSAGES[short]
+    return optx.RESULTS._index_to_message[int(code)] or short
+
+
+def extra_message(name: str) -> str:
+    return _MESSAGES[name]

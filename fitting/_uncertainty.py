@@ -1,0 +1,129 @@
+"""Standard errors from the Jacobian at the solution, and the combinations targets don't determine.
+
+With the residual Jacobian `J` (m x n) at the solution, in the local chart of `_free.py`
+(scene units; two tangent angles per direction), the covariance of the least-squares estimate is
+
+    cov = sigma^2 (J^T J)^-1,    sigma^2 = RSS / (m - n)
+
+(m: residual entries with non-zero weight). It is computed from the SVD of `J S`, where `S`
+holds a scale per coordinate (its own magnitude, floored: 1e-2 for colours and attenuation, 1
+for shininess, exponent and cutoff, the vector's length for a position, 1 rad for a direction):
+a singular vector `v` with singular value `s` is a combination whose change by one scale unit
+changes the residual vector by `s` (2-norm). It is **undetermined** when that change is below
+the noise, i.e. when its standard error would exceed its own scale:
+
+    s < max(sigma, noise)      (noise: 1 / (255 sqrt 12), 8-bit quantisation, by default)
+
+Each undetermined combination is reported by the fields with a large share in `v`
+(|v_i| >= 0.3), e.g. "lights[0].diffuse x material.diffuse"; those fields get an infinite
+standard error and the `undetermined` flag. The others' errors come from the pseudo-inverse on
+the determined subspace, mapped to scene components with the chart's Jacobian `G`
+(`cov_x = G cov G^T`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+
+from ._free import FreeParam
+
+__all__ = ["Uncertainty", "analyse", "NOISE_8BIT"]
+
+NOISE_8BIT = 1.0 / (255.0 * np.sqrt(12.0))
+_SHARE = 0.3
+
+
+@dataclasses.dataclass
+class Uncertainty:
+    """Standard errors per scene component and the undetermined combinations.
+
+    - `stderr`: (n_comp,) standard errors in scene units (inf where undetermined).
+    - `undetermined`: (n_comp,) bool.
+    - `combinations`: one entry per undetermined combination: (field names, component names,
+      the singular value `s`, the singular vector over local coordinates).
+    - `sigma`: the residual standard deviation `sqrt(RSS / (m - n))`; `singular_values`: of `J S`.
+    """
+
+    stderr: np.ndarray
+    undetermined: np.ndarray
+    combinations: list
+    sigma: float
+    singular_values: np.ndarray
+    threshold: float
+
+    def warnings(self) -> list[str]:
+        out = []
+        for fields, comps, s, _ in self.combinations:
+            what = " x ".join(fields)
+            out.append(f"the targets do not determine {what} (components "
+                       f"{', '.join(comps)}; sensitivity {s:.2g} < noise {self.threshold:.2g}); "
+                       "their standard errors are reported as inf. Add views or light setups "
+                       "that tell them apart, or hold some of them fixed")
+        return out
+
+
+def _merge(combos):
+    """Merge combinations that involve the same fields (e.g. the r, g, b of one ambiguity)."""
+    out: dict[tuple, list] = {}
+    for fields, comps, s, v in combos:
+        e = out.setdefault(fields, [fields, [], s, v])
+        e[1] += [c for c in comps if c not in e[1]]
+        e[2] = max(e[2], s)
+    return [tuple(e) for e in out.values()]
+
+
+def analyse(R: np.ndarray, G: np.ndarray, scales: np.ndarray, rss: float, m: int,
+            params: Sequence[FreeParam], noise: float | None = NOISE_8BIT) -> Uncertainty:
+    """Standard errors and undetermined combinations from `R` (J = QR) at the solution.
+
+    `G` is the (n_comp, n_local) Jacobian of scene components w.r.t. local coordinates,
+    `scales` the (n_local,) scale per local coordinate.
+    """
+    R = np.asarray(R, np.float64)
+    G = np.asarray(G, np.float64)
+    n = R.shape[1]
+    local_names = [nm for p in params for nm in p.local_names]
+    local_field = [p.path for p in params for _ in range(p.n_local)]
+    comp_field = [p.path for p in params for _ in range(p.n_comp)]
+    dof = m - n
+    sigma = float(np.sqrt(rss / dof)) if dof > 0 else float("inf")
+    A = R * scales[None, :]
+    if not np.all(np.isfinite(A)):
+        A = np.where(np.isfinite(A), A, 0.0)
+    _, s, Vt = np.linalg.svd(A, full_matrices=True)
+    s = np.concatenate([s, np.zeros(n - s.size)])
+    threshold = max(sigma if np.isfinite(sigma) else 0.0, noise or 0.0)
+    if threshold == 0.0:
+        threshold = 1e-12 * (s[0] if s.size else 1.0)
+    und_local = np.zeros(n, bool)
+    combos = []
+    for i in range(n):
+        if s[i] >= threshold:
+            continue
+        v = Vt[i]
+        involved = np.abs(v) >= _SHARE
+        if not involved.any():
+            involved = np.abs(v) >= np.abs(v).max() * 0.5
+        und_local |= involved
+        fields = tuple(sorted({local_field[j] for j in np.flatnonzero(involved)}))
+        comps = [local_names[j] for j in np.flatnonzero(involved)]
+        combos.append((fields, comps, float(s[i]), v))
+    det = s >= threshold
+    Vd = Vt[det]
+    # cov of the scaled coordinates u = delta / scales: sigma^2 V diag(1/s^2) V^T
+    cov_u = (Vd.T / s[det] ** 2) @ Vd * (sigma ** 2 if np.isfinite(sigma) else np.inf)
+    cov_local = cov_u * scales[:, None] * scales[None, :]
+    cov_x = G @ cov_local @ G.T
+    stderr = np.sqrt(np.maximum(np.diag(cov_x), 0.0)) if cov_x.size else np.zeros(0)
+    # A component is undetermined if any undetermined local coordinate moves it.
+    und_comp = np.zeros(G.shape[0], bool)
+    for j in np.flatnonzero(und_local):
+        und_comp |= np.abs(G[:, j]) > 1e-12
+        und_comp |= np.asarray([f == local_field[j] for f in comp_field]) & (
+            np.asarray([p.kind == "direction" for p in params for _ in range(p.n_comp)]))
+    stderr = np.where(und_comp, np.inf, stderr)
+    return Uncertainty(stderr=stderr, undetermined=und_comp, combinations=_merge(combos),
+                       sigma=sigma, singular_values=s, threshold=float(threshold))
