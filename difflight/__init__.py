@@ -50,3 +50,12 @@ from ._render import rasterize as rasterize
 from ._render import render as render
 from ._render import scene_effects as scene_effects
 from ._render import shade_fragments as shade_fragments
+from ._errors import UserError as UserError
+from ._scene_io import load_scene as load_scene
+from ._scene_io import load_views as load_views
+from ._scene_io import save_scene as save_scene
+from ._scene_effects import ObjectEffects as ObjectEffects
+from ._scene_effects import SceneEffects as SceneEffects
+from ._scene_effects import general_scene_effects as general_scene_effects
+from ._scene_effects import scene_structure as scene_structure
+from ._scene_effects import visibility_fixed as visibility_fixed

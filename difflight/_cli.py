@@ -48,6 +48,7 @@ def build_parser() -> Parser:
 
 def _render(args) -> int:
     check_input_file(args.scene, "scene file")
+    check_outputs({"-o": args.out}, [args.scene])
     ext = os.path.splitext(args.out)[1].lower()
     if ext not in _IMAGE_EXTS:
         raise UserError(f"cannot write {ext or 'files without an extension'}", file=args.out,

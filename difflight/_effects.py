@@ -86,6 +86,12 @@ class ShadeEffects:
                 groups.setdefault(le, []).append(i)
         return tuple((le, tuple(ix)) for le, ix in groups.items())
 
+    def general(self) -> ShadeEffects:
+        """The same light count and light-model switches with every term on: the reference
+        program (its `spot_softness` kept) that this one must equal."""
+        return dataclasses.replace(self, lights=(GENERAL_LIGHT,) * len(self.lights),
+                                   emission=True, global_ambient=True)
+
     def describe(self) -> str:
         """A one-line human summary, e.g. for reports and benchmark tables."""
         parts = []

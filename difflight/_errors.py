@@ -86,6 +86,7 @@ def did_you_mean(word: str, options: Sequence[str]) -> str:
     return "valid keys: " + ", ".join(options) if options else "remove it"
 
 
+_RANGE = re.compile(r"outside GL's range (\[[^\]\)]*[\]\)])( or exactly [-\d.]+)?")
 _FIELD = re.compile(r"^(?:[A-Z]\w*)\.(\w+)(?: \([^)]*\))? = (.*)$")
 
 
@@ -99,6 +100,11 @@ def from_value_error(err: ValueError, *, file: str | None, key: str | None) -> U
         key = key_path(key, field) if key else field
         msg = rest
     fix = None
+    rng = _RANGE.search(msg)
+    if rng:                                   # "... outside GL's range [0, 128]; GL would ..."
+        allowed = rng.group(1) + (rng.group(2) or "")
+        return UserError(msg[:rng.end()] + " (GL_INVALID_VALUE)", file=file, key=key,
+                         fix=f"give a value in {allowed}")
     for sep in ("; ", ", give ", ", use "):
         if sep in msg:
             msg, fix = msg.split(sep, 1)

@@ -100,7 +100,8 @@ def expect_number(v: Any, ctx: Ctx, lo: float | None = None, hi: float | None = 
         raise ctx.error(f"expected a number, got {_kind(v)}")
     x = _finite(float(v), ctx)
     if (lo is not None and x < lo) or (hi is not None and x > hi):
-        rng = f"[{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'}]"
+        rng = (f"{'(-inf' if lo is None else f'[{lo:g}'}, "
+               f"{'inf)' if hi is None else f'{hi:g}]'}")
         raise ctx.error(f"{v} is outside the range {rng}", f"give a value in {rng}")
     return v
 

@@ -24,10 +24,18 @@ from jax.sharding import PartitionSpec as P
 
 from difflight._tracing import count_trace
 
-from ._fit import (RMS_TOL, Config, _block, _targets_list, build_result, prepare, solve_core,
-                   warm_core)
+from ._fit import (
+    RMS_TOL,
+    Config,
+    _block,
+    _targets_list,
+    build_result,
+    prepare,
+    solve_core,
+    warm_core,
+)
 from ._result import FitResult
-from ._solve import ProgressHook, compiled
+from ._solve import ProgressHook, compiled, history_size
 from ._solvers import is_least_squares, make_solver
 from ._uncertainty import NOISE_8BIT
 
@@ -39,7 +47,9 @@ class BatchFitResult:
     """What `fit_batch` returns: one `FitResult` per item, and the batch's timings.
 
     `compile_time` and `solve_time` are for the whole batch (each item's own fields repeat
-    them); `devices` is the number of devices the batch was spread over.
+    them); `devices` is the number of devices the batch was spread over, `sharding` the
+    batch axis' `NamedSharding` (None on one device), `output_devices` the devices the
+    compiled program's outputs lived on.
     """
 
     results: list[FitResult]
@@ -47,6 +57,7 @@ class BatchFitResult:
     solve_time: float
     devices: int
     sharding: object = None
+    output_devices: int = 1
 
     def __len__(self):
         return len(self.results)
@@ -102,7 +113,7 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
               rtol: float = 1e-8, atol: float = 1e-8, max_steps: int = 100, masks=None,
               weights=None, views=None, progress: Callable | None = None,
               warm_start: bool | str = True, learning_rate: float = 1e-2,
-              spot_softness: float = 0.02, rms_tol: float | None = RMS_TOL,
+              spot_softness: float | None = None, rms_tol: float | None = RMS_TOL,
               noise: float | None = NOISE_8BIT, uncertainty: bool = True, devices=None,
               backend=None) -> BatchFitResult:
     """Fit B independent items at once (same structure), sharded over `devices`.
@@ -119,6 +130,8 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
 
     **Returns:** a `BatchFitResult`.
     """
+    if not isinstance(max_steps, int) or max_steps < 1:
+        raise ValueError(f"max_steps = {max_steps!r} must be a positive integer")
     opt = make_solver(solver, rtol, atol, learning_rate)
     solver_name = solver if isinstance(solver, str) else type(solver).__name__
     items = _targets_list(targets)
@@ -172,8 +185,11 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
         z0 = jax.block_until_ready(exe(tree))
         warm_time = time.perf_counter() - t0
         batched = dict(batched, z0=z0)
-    cfg = Config(max_steps=max_steps, least_squares=is_least_squares(opt),
+    cfg = Config(history=history_size(max_steps), least_squares=is_least_squares(opt),
                  progress=progress is not None, uncertainty=uncertainty)
+    shared = dict(shared, max_steps=jnp.asarray(max_steps, jnp.int32))
+    if sharding is not None:
+        shared = _place(shared, NamedSharding(sharding.mesh, P()))
     tree = (st, cfg, opt, shared, batched)
     exe, c = compiled("fit_batch", _batch_solve_program, tree)
     compile_time += c
@@ -181,7 +197,9 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
     if progress is not None:
         ProgressHook.begin(progress)
     try:
-        out = _block(exe(tree))
+        raw = exe(tree)
+        out_devices = len(jax.tree_util.tree_leaves(raw)[0].sharding.device_set)
+        out = _block(raw)
     finally:
         ProgressHook.end()
     solve_time = time.perf_counter() - t0 + warm_time
@@ -193,4 +211,4 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
                                     solve_time=solve_time, warm_time=warm_time,
                                     scene=scene_list[b], views=views))
     return BatchFitResult(results=results, compile_time=compile_time, solve_time=solve_time,
-                          devices=n_dev, sharding=sharding)
+                          devices=n_dev, sharding=sharding, output_devices=out_devices)

@@ -260,6 +260,9 @@ class Job:
                 args.render, k, n)
             self.outputs[f"--residual (view {k})" if n > 1 else "--residual"] = _per_view_path(
                 args.residual, k, n)
+        inputs = [p for sf in self.files for p in sf.inputs]
+        inputs += [t for _, _, t in self.views] + list(masks)
+        check_outputs(self.outputs, inputs)
         for opt in ("--render", "--residual"):
             path = getattr(args, opt[2:])
             if path and os.path.splitext(path)[1].lower() not in _IMAGE_OUT:
@@ -268,9 +271,6 @@ class Job:
         if args.plot and os.path.splitext(args.plot)[1].lower() not in (".png", ".pdf",
                                                                         ".svg"):
             raise UserError("--plot must be a .png, .pdf or .svg file", file=args.plot)
-        inputs = [p for sf in self.files for p in sf.inputs]
-        inputs += [t for _, _, t in self.views] + list(masks)
-        check_outputs(self.outputs, inputs)
 
     def _check_free(self) -> None:
         from fitting._free import parse_free

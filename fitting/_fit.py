@@ -31,7 +31,7 @@ from difflight._tracing import count_trace
 
 from . import _free as F
 from ._result import FitResult, ParameterRow
-from ._solve import ProgressHook, compiled, solve_loop
+from ._solve import ProgressHook, compiled, history_size, solve_loop
 from ._solvers import extra_message, is_least_squares, make_solver, result_message, result_name
 from ._uncertainty import NOISE_8BIT, analyse
 from ._warmstart import warm_start as _warm_start
@@ -181,8 +181,23 @@ def _check_same(params, other, t):
                          "(same number of objects and lights needed at the free paths)")
 
 
+def _softness(params, x0, spot_softness) -> float:
+    """The spot-edge width (cosine units) when a cutoff is free: given, or by default 2% of
+    the start cone's `1 - cos(cutoff)` (in [1e-4, 1e-2])."""
+    cuts = [float(x[0]) for p, x in zip(params, x0, strict=True) if p.keys[-1] == "spot_cutoff"]
+    if not cuts:
+        return 0.0
+    if spot_softness is not None:
+        if not spot_softness > 0:
+            raise ValueError(f"spot_softness = {spot_softness!r} must be > 0 when a spot cutoff "
+                             "is free (a hard cone edge has no gradient)")
+        return float(spot_softness)
+    widths = [0.02 * (1.0 - np.cos(np.deg2rad(min(c, 90.0)))) for c in cuts]
+    return float(np.clip(min(widths), 1e-4, 1e-2))
+
+
 def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
-            backend: Backend | None = None, spot_softness: float = 0.02,
+            backend: Backend | None = None, spot_softness: float | None = None,
             reuse: Problem | None = None) -> Problem:
     """Validate inputs, rasterise once (fast path), derive effects: everything outside the jit.
 
@@ -230,9 +245,9 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
             frags.append(reuse.data["frags"][t])
         else:
             eff = backend.scene_effects(vs, free=paths)
-            if any(p.keys[-1] == "spot_cutoff" for p in params):
-                eff = tuple(dataclasses.replace(e, spot_softness=float(spot_softness))
-                            for e in eff)
+            soft = _softness(params, x0, spot_softness)
+            if soft:
+                eff = tuple(dataclasses.replace(e, spot_softness=soft) for e in eff)
             effects.append(tuple(eff))
             frags.append(backend.rasterize(vs) if fast else None)
         view_fns.append(fn)
@@ -290,7 +305,7 @@ def saturated_mask(st: Structure, data: dict):
 class Config:
     """Static settings of the solve program."""
 
-    max_steps: int
+    history: int
     least_squares: bool
     progress: bool
     uncertainty: bool
@@ -310,7 +325,7 @@ def solve_core(st: Structure, cfg: Config, solver, data: dict, z0):
     """Solver loop, final residual, the Jacobian's R factor and the chart Jacobian G."""
     y, n, res, hist, phist = solve_loop(
         solver, lambda z, d: residual_of_z(st, d, z), z0, data,
-        least_squares=cfg.least_squares, max_steps=cfg.max_steps,
+        least_squares=cfg.least_squares, max_steps=data["max_steps"], history=cfg.history,
         to_params=lambda z: _flat(F.to_scene(st.params, data["consts"], z)), progress=cfg.progress)
     x = F.to_scene(st.params, data["consts"], y)
     r = residual_of_z(st, data, y)
@@ -336,6 +351,11 @@ def warm_program(tree):
 def warm_core(st: Structure, grid: bool, data: dict, z0):
     return _warm_start(lambda z: residual_of_z(st, data, z), z0, saturated_mask(st, data),
                        st.params, grid=grid)
+
+
+def _effects_softness(effects) -> float:
+    vals = [getattr(e, "spot_softness", 0.0) for per in effects for e in per]
+    return float(max(vals)) if vals else 0.0
 
 
 # --- results ---------------------------------------------------------------------------------
@@ -394,8 +414,10 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
         warnings.append(f"the solver did not converge: {message}")
     fitted = F.set_values(scene, params, [jnp.asarray(v) for v in xs])
     fitted_views = []
-    for t, v in enumerate(views if views is not None else []):
-        if callable(v) and not hasattr(v, "objects"):
+    for v in views if views is not None else []:
+        if v is None:
+            fitted_views.append(fitted)
+        elif callable(v) and not hasattr(v, "objects"):
             fitted_views.append(v(fitted))
         else:
             fitted_views.append(F.set_values(v, params, [jnp.asarray(a) for a in xs]))
@@ -407,7 +429,8 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
                      warm_start_time=warm_time, history=hist, param_history=phist,
                      warnings=warnings, undetermined=combos, sigma=sigma, solver=solver_name,
                      free=tuple(p.path for p in params), singular_values=sv,
-                     prepare_time=problem.prepare_time)
+                     prepare_time=problem.prepare_time, fast_path=st.fast,
+                     spot_softness=_effects_softness(st.effects))
 
 
 # --- the public entry point --------------------------------------------------------------------
@@ -415,8 +438,8 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
 def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
         rtol: float = 1e-8, atol: float = 1e-8, max_steps: int = 100, masks=None, weights=None,
         views=None, progress: Callable | None = None, warm_start: bool | str = True,
-        learning_rate: float = 1e-2, spot_softness: float = 0.02, rms_tol: float | None = RMS_TOL,
-        noise: float | None = NOISE_8BIT, uncertainty: bool = True,
+        learning_rate: float = 1e-2, spot_softness: float | None = None,
+        rms_tol: float | None = RMS_TOL, noise: float | None = NOISE_8BIT, uncertainty: bool = True,
         backend: Backend | None = None) -> FitResult:
     """Fit the free parameters of `scene` so its renders match `targets`.
 
@@ -438,7 +461,8 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
     - `warm_start`: True (linear solve for the material colours and a shininess grid),
       "linear" (no grid) or False. It is kept only if it lowers the loss.
     - `spot_softness`: when a spot cutoff is free, GL's hard cone edge is replaced by a logistic
-      of this width (in cosine units) so the cutoff has a gradient.
+      of this width (in cosine units) so the cutoff has a gradient; default 2% of the start
+      cone's `1 - cos(cutoff)`, within [1e-4, 1e-2].
     - `rms_tol`: a converged fit whose RMS residual exceeds it is reported as
       "target_not_reached" (not a success); None disables it. Default: one 8-bit step.
     - `noise`: the per-residual noise floor used to decide undetermined combinations.
@@ -464,9 +488,10 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
         t0 = time.perf_counter()
         z0, _ = jax.block_until_ready(exe(tree))
         warm_time = time.perf_counter() - t0
-    cfg = Config(max_steps=max_steps, least_squares=is_least_squares(opt),
+    cfg = Config(history=history_size(max_steps), least_squares=is_least_squares(opt),
                  progress=progress is not None, uncertainty=uncertainty)
-    tree = (st, cfg, opt, problem.data, z0)
+    data = dict(problem.data, max_steps=jnp.asarray(max_steps, jnp.int32))
+    tree = (st, cfg, opt, data, z0)
     exe, c = compiled("fit", solve_program, tree)
     compile_time += c
     t0 = time.perf_counter()

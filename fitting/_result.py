@@ -16,7 +16,8 @@ __all__ = ["FitResult", "ParameterRow"]
 class ParameterRow:
     """One fitted scalar, in the scene's own units.
 
-    - `name`: e.g. "objects[0].material.diffuse.r"; `path`: the field, "objects[0].material.diffuse".
+    - `name`: e.g. "objects[0].material.diffuse.r"; `path`: its field,
+      "objects[0].material.diffuse".
     - `start`, `value`: before and after the fit; `stderr`: the standard error (inf when the
       targets do not determine it).
     - `bound`: the allowed range as text ("[0, 1]", ">= 0", "unit direction", "unbounded");
@@ -70,6 +71,8 @@ class FitResult:
     - `steps`: solver steps; `compile_time`, `solve_time`, `warm_start_time` (seconds; the solve
       time excludes compilation and includes the warm start); `history`: the loss per step;
       `param_history`: the fitted components per step (rows), in scene units.
+    - `prepare_time`: host preparation (rasterising the views once, effects); `fast_path`:
+      visibility was cached; `spot_softness`: the spot-edge width used (0: GL's hard edge).
     - `warnings`: undetermined combinations, parameters at bounds; `undetermined`: the
       combinations as tuples of field paths; `sigma`: `sqrt(RSS / (m - n))`.
     """
@@ -97,6 +100,8 @@ class FitResult:
     free: tuple[str, ...]
     singular_values: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     prepare_time: float = 0.0
+    fast_path: bool = True
+    spot_softness: float = 0.0
 
     # --- views of the table ---------------------------------------------------------------
     def _by_path(self, attr: str) -> dict[str, np.ndarray]:

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import optimistix as optx
 
-__all__ = ["solve_loop", "compiled", "ProgressHook"]
+__all__ = ["solve_loop", "compiled", "ProgressHook", "history_size"]
 
 _CACHE: dict = {}
 
@@ -104,11 +104,18 @@ def _allfinite(y):
     return jnp.all(jnp.stack(leaves)) if leaves else jnp.array(True)
 
 
-def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps: int,
-               to_params: Callable, progress: bool):
+def history_size(max_steps: int) -> int:
+    """The static size of the history buffers: a power of two >= max_steps (at least 128), so
+    fits that differ only in max_steps share a program."""
+    return max(128, 1 << (int(max_steps) - 1).bit_length())
+
+
+def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
+               history: int, to_params: Callable, progress: bool):
     """Run `solver` from `y0` on `residual_fn(y, args) -> residual vector` (inside a jit).
 
     Least-squares solvers see the residual vector, minimisers `0.5 * sum(r^2)`.
+    `max_steps` may be traced; `history` (static, >= max_steps) sizes the history buffers.
     Returns `(y, steps, result, loss_history, param_history)`; entry k of the histories is the
     loss (and `to_params(y)`) at the point step k + 1 evaluated (the accepted point for LM,
     GN, Dogleg, BFGS). Unused entries are NaN.
@@ -132,12 +139,12 @@ def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps:
     terminate, result = solver.terminate(fn, y0, args, options, state, tags)
     dyn_state, static_state = eqx.partition(state, eqx.is_array)
     p0 = to_params(y0)
-    hist = jnp.full((max_steps,), jnp.nan, y0.dtype)
-    phist = jnp.full((max_steps,) + p0.shape, jnp.nan, p0.dtype)
+    hist = jnp.full((history,), jnp.nan, y0.dtype)
+    phist = jnp.full((history,) + p0.shape, jnp.nan, p0.dtype)
 
     def cond(carry):
         _, n, _, term, res, _, _ = carry
-        return (~term) & (res == optx.RESULTS.successful) & (n < max_steps)
+        return (~term) & (res == optx.RESULTS.successful) & (n < jnp.minimum(max_steps, history))
 
     def body(carry):
         y, n, dyn, _, _, hist, phist = carry

@@ -78,8 +78,9 @@ def check_grad(f, x, rtol: float = 1e-6, atol: float = 1e-8, h: float = 1e-6, *,
     fj = jax.jit(f)
     fd = fd_grad(fj, x, h)
     out_shape = fd.shape[: fd.ndim - x.ndim]
-    rev = jax.jit(jax.grad(f) if out_shape == () else jax.jacrev(f))(x)
-    fwd = jax.jit(jax.jacfwd(f))(x)
+    # One compiled program for both modes (XLA:CPU compiles dominate the test time).
+    back = jax.grad(f) if out_shape == () else jax.jacrev(f)
+    rev, fwd = jax.jit(lambda v: (back(v), jax.jacfwd(f)(v)))(x)
 
     def sel(a):
         a = np.asarray(a).reshape(out_shape + (-1,))

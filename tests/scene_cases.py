@@ -114,7 +114,7 @@ BAD_SCENES = [
     ("range-spot-exponent", _edit(L + ("spot_exponent",), 129), "lights[0].spot_exponent",
      "outside GL's range [0, 128]"),
     ("range-width", _edit(("width",), 0), "width", "integer >= 1"),
-    ("range-sigma", _edit(("raster", "sigma"), -1.0), "raster.sigma", "[0, inf]"),
+    ("range-sigma", _edit(("raster", "sigma"), -1.0), "raster.sigma", "[0, inf)"),
     ("enum-shading", _edit(("objects", 0, "shading"), "smooth"), "objects[0].shading",
      "use one of 'flat', 'gouraud', 'phong'"),
     ("enum-space", _edit(L + ("space",), "wrld"), "lights[0].space", "did you mean 'world'"),

@@ -250,9 +250,11 @@ def test_hard_case(name):
     assert np.all(np.isfinite(value))
     if case.value is not None:
         np.testing.assert_allclose(value, case.value, atol=1e-12, rtol=1e-12)
-    # Under jacfwd / jacrev the values are traced, so the general form runs: same value.
-    fwd = np.asarray(jax.jacfwd(case.f)(t0))
-    rev = np.asarray(jax.jacrev(case.f)(t0))
+    # Under jit / jacfwd / jacrev the values are traced, so the general form runs: same value.
+    traced, fwd, rev = jax.jit(lambda t: (case.f(t), jax.jacfwd(case.f)(t),
+                                          jax.jacrev(case.f)(t)))(t0)
+    np.testing.assert_allclose(traced, value, atol=1e-12, rtol=1e-12)
+    fwd, rev = np.asarray(fwd), np.asarray(rev)
     assert np.all(np.isfinite(fwd)) and np.all(np.isfinite(rev)), (fwd, rev)
     np.testing.assert_allclose(fwd, rev, atol=1e-12)
     if case.grad is not None:
@@ -350,8 +352,9 @@ def test_float32_at_extreme_coordinates(scale):
     def loss(mat, p, li):
         return jnp.sum(dl.shade_points(p, n32 if p.dtype == jnp.float32 else n64, mat, li, lm))
 
-    g32 = jax.grad(loss, argnums=(0, 1))(m, p32, lights)
-    g64 = jax.grad(loss, argnums=(0, 1))(m, p64, lights1)
+    both = jax.jit(lambda *a: (jax.grad(loss, argnums=(0, 1))(*a[:3]),
+                               jax.grad(loss, argnums=(0, 1))(*a[3:])))
+    g32, g64 = both(m, p32, lights, m, p64, lights1)
     for a, b in zip(jax.tree_util.tree_leaves(g32[0]), jax.tree_util.tree_leaves(g64[0])):
         assert np.all(np.isfinite(a))
         np.testing.assert_allclose(a, b, rtol=2e-3, atol=2e-4)

@@ -16,7 +16,6 @@ import difflight as dl
 from difflight._errors import UserError
 from difflight._json_io import dumps_json
 from difflight._scene_io import (
-    _py,
     load_scene,
     load_views,
     read_scene_file,
@@ -24,8 +23,10 @@ from difflight._scene_io import (
     scene_from_doc,
     scene_to_doc,
 )
+from difflight._scene_write import _py
 
-CUBE_OBJ = """v -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\nvn 0 0 1\nf 1//1 2//1 3//1\nf 1//1 3//1 4//1\n"""
+CUBE_OBJ = ("v -1 -1 0\nv 1 -1 0\nv 1 1 0\nv -1 1 0\nvn 0 0 1\n"
+            "f 1//1 2//1 3//1\nf 1//1 3//1 4//1\n")
 
 
 def full_doc() -> dict:
@@ -218,7 +219,8 @@ def test_views_override_camera_and_light_keys(tmp_path):
     doc = base_doc()
     doc["views"] = [
         {},
-        {"camera": {"view": {"eye": [3.0, 0.0, 2.0], "up": [0.0, 0.0, 1.0]}}},
+        {"camera": {"view": {"eye": [3.0, 0.0, 2.0], "target": [0.0, 0.0, 0.0],
+                             "up": [0.0, 0.0, 1.0]}}},
         {"lights": [{"diffuse": [0.5, 0.4, 0.3, 1.0], "space": "eye"}]},
     ]
     path = write_doc(tmp_path / "views.json", doc)
@@ -279,24 +281,25 @@ def test_user_error_format():
 
 
 def test_output_file_is_written_atomically(tmp_path, monkeypatch):
+    import difflight._scene_write as sw
+
     s = scene_from_doc(base_doc())
     out = tmp_path / "s.json"
     out.write_text("old")
-    import difflight._json_io as jio
 
     def boom(*a, **k):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(jio, "dumps_json", lambda doc: boom())
-    import difflight._scene_io as sio
-
-    monkeypatch.setattr(sio, "dumps_json", lambda doc: boom())
+    monkeypatch.setattr(sw, "dumps_json", boom)          # fails before writing
     with pytest.raises(RuntimeError):
         save_scene(s, out)
     assert out.read_text() == "old"
     monkeypatch.undo()
-    monkeypatch.setattr(os, "replace", lambda a, b: boom())
+    monkeypatch.setattr(os, "replace", boom)             # fails at the rename
     with pytest.raises(RuntimeError):
         save_scene(s, out)
+    monkeypatch.undo()
     assert out.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.json"]  # no temporary left
+    save_scene(s, out)
+    assert json.loads(out.read_text())["width"] == 32

@@ -1,0 +1,279 @@
+"""Benchmark: what each lighting effect costs, and what compiling only the used ones saves.
+
+Each row is one lighting structure, compiled with only the effects it uses
+(`difflight.shade_effects` / `difflight.scene_structure`) and, for some rows, the same scene
+forced to the general program (every effect on: `ShadeEffects.general()`); their ratio is the
+gain of specialisation. Two workloads, float32:
+
+- `shade_points` on 1M eye-space points (forward);
+- torus-256 (issue 3's reference scene: 2,304 triangles, 256 x 256, hard raster) shaded on its
+  cached visibility with `shade_fragments`, Phong (per pixel) and Gouraud (per vertex): forward,
+  and forward + backward (gradient of the summed image w.r.t. every material and light field).
+  Visibility does not depend on lighting; `rasterize` is timed once apart.
+
+Times: median of `--repeats` runs after a first (compiling) call; "compile" is the first call's
+extra time. The machine may be shared: medians, and the load average is recorded.
+
+    python benchmarks/bench_effects.py [--points N] [--repeats R] [--quick]
+
+prints a Markdown table and writes benchmarks/results/effects.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import difflight as dl
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+WHITE = (1.0, 1.0, 1.0, 1.0)
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:  # pragma: no cover
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def machine_meta() -> dict:
+    dev = jax.devices()[0]
+    return {"jax": jax.__version__, "device": f"{dev.platform}: {dev.device_kind}",
+            "cpu_model": cpu_model(), "cpu_count": os.cpu_count(),
+            "python": platform.python_version(),
+            "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
+            "gpu": "none lent to this task: CPU run only"}
+
+
+def torus_256(dtype=jnp.float32, **kw):
+    """benchmarks/scenes.py's torus-256 when present, else the same scene built here."""
+    try:
+        from scenes import torus_256 as make
+    except ImportError:
+        make = None
+    if make is not None:
+        try:
+            return make(dtype=dtype, **kw)
+        except TypeError:
+            pass
+    mesh = dl.torus(1.0, 0.4, 48, 24, dtype=dtype)
+    cam = dl.Camera.look_at((0.0, -3.0, 2.5), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), fovy=45.0,
+                            aspect=1.0, near=0.1, far=100.0)
+    mat = dl.Material(ambient=(0.2, 0.1, 0.05, 1.0), diffuse=(0.7, 0.3, 0.2, 1.0),
+                      specular=(0.5, 0.5, 0.5, 1.0), shininess=32.0)
+    light = dl.Light.point((2.0, -2.0, 3.0), diffuse=WHITE, specular=WHITE)
+    scene = dl.Scene(objects=[dl.Object(mesh=mesh, material=mat, shading="phong")],
+                     lights=[light], camera=cam, width=256, height=256,
+                     raster=dl.RasterSettings(mode="hard"))
+    return _cast(scene, dtype)
+
+
+def _cast(tree, dtype):
+    return jax.tree_util.tree_map(
+        lambda x: x.astype(dtype) if isinstance(x, jax.Array) and jnp.issubdtype(
+            x.dtype, jnp.floating) else x, tree)
+
+
+# --- the lighting structures ---------------------------------------------------------------
+
+
+def lights_for(name: str, rng, centre=(0.0, 0.0, -3.0)):
+    """The lights of a row, in the coordinates of `centre` (eye space for shade_points,
+    world space for the torus, whose centre is the origin)."""
+    c = np.asarray(centre)
+    n = 1 if name.startswith("1 ") else 8
+    k = 1.0 / n
+    col = dict(diffuse=(0.9 * k, 0.9 * k, 0.9 * k, 1.0), ambient=(0.02, 0.02, 0.02, 1.0))
+    spec = dict(specular=(0.8 * k, 0.8 * k, 0.8 * k, 1.0))
+    att = dict(constant_attenuation=0.5, linear_attenuation=0.1, quadratic_attenuation=0.02)
+    out = []
+    for _ in range(n):
+        d = rng.normal(size=3)
+        d[2] = abs(d[2]) + 0.5  # towards the viewer's side
+        d /= np.linalg.norm(d)
+        where = c + 3.0 * d
+        if "directional" in name:
+            out.append(dl.Light.directional(d, **col, **({} if "no spec" in name else spec)))
+        elif "spot" in name:
+            out.append(dl.Light.spot(where, c - where + 0.2 * rng.normal(size=3),
+                                     rng.uniform(35.0, 60.0), rng.uniform(2.0, 10.0),
+                                     **col, **spec, **att))
+        else:
+            out.append(dl.Light.point(where, **col, **spec, **(att if "att" in name else {})))
+    return out
+
+
+ROWS = [
+    # (row name, light set, light model switches, also time the general program)
+    ("1 directional, diffuse only", "1 directional no spec", {}, True),
+    ("8 directional, no specular", "8 directional no spec", {}, True),
+    ("8 directional, specular", "8 directional", {}, False),
+    ("8 point, specular", "8 point", {}, True),
+    ("8 point, specular, local viewer", "8 point", {"local_viewer": True}, False),
+    ("8 point, specular, Phong (R.E)", "8 point", {"specular": "phong"}, False),
+    ("8 point, attenuated, specular", "8 point att", {}, False),
+    ("8 spot, attenuated, specular", "8 spot", {}, True),
+    ("8 spot, attenuated, specular, two-sided", "8 spot", {"two_side": True}, False),
+]
+QUICK_ROWS = {"1 directional, diffuse only", "8 directional, no specular",
+              "8 spot, attenuated, specular"}
+
+
+def material_for(light_set: str) -> dl.Material:
+    spec = "no spec" not in light_set
+    return dl.Material(ambient=(0.2, 0.15, 0.1, 1.0), diffuse=(0.6, 0.45, 0.3, 1.0),
+                       specular=(0.5, 0.5, 0.5, 1.0) if spec else (0.0, 0.0, 0.0, 1.0),
+                       shininess=32.0)
+
+
+# --- timing --------------------------------------------------------------------------------
+
+
+def timed(fn, *args, repeats: int) -> dict:
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    med = statistics.median(times)
+    return {"ms": med * 1e3, "min_ms": min(times) * 1e3, "compile_s": max(first - med, 0.0),
+            "repeats": repeats}
+
+
+def bench_points(light_set, lm_kw, general, n_points, repeats, seed=0) -> dict:
+    rng = np.random.default_rng(seed)
+    p = jnp.asarray(rng.uniform(-1, 1, (n_points, 3)).astype(np.float32) + np.float32([0, 0, -3]))
+    nrm = rng.normal(size=(n_points, 3)).astype(np.float32)
+    nrm[:, 2] = np.abs(nrm[:, 2])
+    nrm = jnp.asarray(nrm)
+    m = material_for(light_set)
+    lights = lights_for(light_set, rng)
+    lm = dl.LightModel(**lm_kw)
+    ff = jnp.asarray(rng.integers(0, 2, n_points).astype(bool)) if lm.two_side else None
+    eff = dl.shade_effects(m, lights, lm)
+    if general:
+        eff = eff.general()
+    fwd = jax.jit(lambda p, n, m, li: dl.shade(eff, p, n, m, li, lm, back_material=m,
+                                               front_facing=ff))
+    t = timed(fwd, p, nrm, m, lights, repeats=repeats)
+    out = fwd(p, nrm, m, lights)
+    lit = float(jnp.mean((out[:, :3] > 0.01) & (out[:, :3] < 0.99)))
+    return {**t, "effects": eff.describe(), "ns_per_point": t["ms"] * 1e6 / n_points,
+            "fraction_lit_unclamped": lit}
+
+
+def bench_torus(light_set, lm_kw, general, shading, repeats, frags, seed=0) -> dict:
+    base = torus_256()
+    rng = np.random.default_rng(seed)
+    lights = lights_for(light_set, rng, centre=(0.0, 0.0, 0.0))
+    obj = dataclasses.replace(base.objects[0], material=material_for(light_set),
+                              shading=shading)
+    scene = _cast(dataclasses.replace(base, objects=(obj,), lights=tuple(lights),
+                                      light_model=dl.LightModel(**lm_kw),
+                                      light_space=("world",) * len(lights)), jnp.float32)
+    st = dl.scene_structure(scene)
+    effects = st.general().shading if general else st.shading
+
+    fwd = jax.jit(lambda s, f: dl.shade_fragments(s, f, effects=effects))
+
+    def loss(obj_mat, lights, s, f):
+        s = dataclasses.replace(s, objects=(dataclasses.replace(s.objects[0], material=obj_mat),),
+                                lights=lights)
+        return jnp.sum(dl.shade_fragments(s, f, effects=effects)[..., :3])
+
+    vg = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
+    tf = timed(fwd, scene, frags, repeats=repeats)
+    tb = timed(vg, scene.objects[0].material, scene.lights, scene, frags,
+               repeats=max(3, repeats // 2))
+    img = fwd(scene, frags)
+    return {"forward": tf, "forward+backward": tb, "effects": effects[0].describe(),
+            "mean_rgb": float(jnp.mean(img[..., :3]))}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--points", type=int, default=1_000_000)
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--quick", action="store_true", help="3 rows, 100k points, 3 repeats")
+    ap.add_argument("--out", default=os.path.join(HERE, "results", "effects.json"))
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.points, args.repeats = min(args.points, 100_000), 3
+    rows = [r for r in ROWS if not args.quick or r[0] in QUICK_ROWS]
+
+    base = torus_256()
+    frags = dl.rasterize(base)
+    t_raster = timed(dl.rasterize, base, repeats=args.repeats)
+
+    results = []
+    for name, light_set, lm_kw, with_general in rows:
+        for general in (False, True) if with_general else (False,):
+            prog = "general" if general else "specialised"
+            print(f"  {name} ({prog}) ...", file=sys.stderr, flush=True)
+            res = {"row": name, "program": prog,
+                   "shade_points": bench_points(light_set, lm_kw, general, args.points,
+                                                args.repeats),
+                   "torus_phong": bench_torus(light_set, lm_kw, general, "phong",
+                                              args.repeats, frags),
+                   "torus_gouraud": bench_torus(light_set, lm_kw, general, "gouraud",
+                                                args.repeats, frags)}
+            results.append(res)
+
+    meta = {**machine_meta(), "dtype": "float32", "points": args.points,
+            "repeats": args.repeats, "torus_rasterize_ms": t_raster["ms"],
+            "torus_rasterize_compile_s": t_raster["compile_s"]}
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    with open(args.out, "w") as fh:
+        json.dump({"meta": meta, "results": results}, fh, indent=2)
+    print(markdown(meta, results))
+    print(f"wrote {os.path.relpath(args.out)}")
+    return {"meta": meta, "results": results}
+
+
+def markdown(meta, results) -> str:
+    spec = {r["row"]: r for r in results if r["program"] == "specialised"}
+    gen = {r["row"]: r for r in results if r["program"] == "general"}
+    lines = [f"Effect costs, float32, {meta['cpu_model']} ({meta['cpu_count']} cores, "
+             f"{meta['device']}; {meta['gpu']}); medians of {meta['repeats']} runs. "
+             f"torus-256 shading on cached visibility (rasterize: "
+             f"{meta['torus_rasterize_ms']:.1f} ms, once).", "",
+             f"| lighting | shade_points {meta['points'] / 1e6:g}M pts, ms | torus-256 Phong "
+             "fwd, ms | Phong fwd+bwd, ms | Gouraud fwd, ms | Gouraud fwd+bwd, ms | general "
+             "program (pts / Phong fwd), x slower |",
+             "|---|---:|---:|---:|---:|---:|---:|"]
+    for name, r in spec.items():
+        g = gen.get(name)
+        ratio = ""
+        if g is not None:
+            ratio = (f"{g['shade_points']['ms'] / r['shade_points']['ms']:.2f} / "
+                     f"{g['torus_phong']['forward']['ms'] / r['torus_phong']['forward']['ms']:.2f}")
+        lines.append(
+            f"| {name} | {r['shade_points']['ms']:.1f} | {r['torus_phong']['forward']['ms']:.2f}"
+            f" | {r['torus_phong']['forward+backward']['ms']:.2f} | "
+            f"{r['torus_gouraud']['forward']['ms']:.2f} | "
+            f"{r['torus_gouraud']['forward+backward']['ms']:.2f} | {ratio} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,226 @@
+"""Binning triangles into screen tiles, and the static plan (capacities) that it needs.
+
+Each triangle's screen bounding box (enlarged in soft mode by the margin `m` beyond which
+`sigmoid(-d^2 / sigma)` is below the dtype's eps) lists the `T x T` tiles it touches. The
+(tile, face) pairs are sorted by tile (stable, so each tile's faces stay in draw order) and each
+tile keeps its first `M` faces.
+
+`M` (faces per tile), the pair capacity and the scan phases are static (they shape the
+program). `raster_plan` takes them from the concrete geometry with NumPy, before compiling and
+without compiling anything, *conservatively* (a slightly larger margin, culling ignored where
+rounding could flip a face's facing), so the compiled binning can never overflow them. Inside a
+user's `jit` the geometry is traced: the plan falls back to `RasterSettings.faces_per_tile` /
+`tile_pairs` or defaults, and an overflow raises at run time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._params import concrete_value
+from ._window import AREA_EPS, W_EPS, clip_vertices, face_setup
+
+__all__ = ["RasterPlan", "raster_plan", "margin", "tile_ranges", "bin_faces"]
+
+_FALLBACK_FACES_PER_TILE = 256
+_FALLBACK_PAIRS_PER_FACE = 4
+_MAX_PHASES = 4
+_SMALL_SCAN = 1 << 20     # face-pixel evaluations below which one scan phase is used
+_PLAN_SLACK = 1e-2        # pixels added to the plan's margin (float32 vs float64 rounding)
+
+
+class RasterPlan(eqx.Module):
+    """Static sizes of the binning and candidate steps (part of the compiled program).
+
+    - `faces_per_tile`: M, faces kept per tile (a power of two).
+    - `pairs`: capacity of the (tile, face) pair list (a power of two).
+    - `exact`: True when taken from concrete geometry (no overflow possible).
+    - `phases`: `(first round, end round, tiles)` of the candidate scan.
+    """
+
+    faces_per_tile: int = eqx.field(static=True)
+    pairs: int = eqx.field(static=True)
+    exact: bool = eqx.field(static=True)
+    phases: tuple[tuple[int, int, int], ...] = eqx.field(static=True)
+
+
+def _pow2(n: int) -> int:
+    return 1 << max(0, int(math.ceil(math.log2(max(1, n)))))
+
+
+def margin(raster, dtype, xp=jnp):
+    """Soft mode: the supersampled-pixel distance beyond which `sigmoid(-d^2/sigma) < eps`
+    (`d^2 > sigma log(1/eps)`); hard mode: 1e-3 (only widens the boxes)."""
+    if raster.mode == "hard":
+        return xp.asarray(1e-3, dtype)
+    log_inv_eps = -math.log(float(jnp.finfo(dtype).eps))
+    sigma = xp.maximum(xp.asarray(raster.sigma, dtype), 0.0)
+    return xp.sqrt(sigma * log_inv_eps) * raster.samples + 1e-3
+
+
+def tile_ranges(scene, fs, m, xp=jnp):
+    """Inclusive tile ranges `(tx0, tx1, ty0, ty1)` per face, tiles per face along x and y
+    (0 for a face that touches none), and the tile grid `(ntx, nty)`.
+
+    Tile rows count from the top of the image: sample row r has its centre at
+    `y = HS - r - 0.5`, column c at `x = c + 0.5`.
+    """
+    r = scene.raster
+    S, T = r.samples, r.tile
+    WS, HS = scene.width * S, scene.height * S
+    ntx, nty = -(-WS // T), -(-HS // T)
+    x, y = fs["x"], fs["y"]
+    xmin = xp.minimum(xp.minimum(x[0], x[1]), x[2]) - m
+    xmax = xp.maximum(xp.maximum(x[0], x[1]), x[2]) + m
+    ymin = xp.minimum(xp.minimum(y[0], y[1]), y[2]) - m
+    ymax = xp.maximum(xp.maximum(y[0], y[1]), y[2]) + m
+    big = 4.0 * (WS + HS + T)
+    # columns with xmin <= c + 0.5 <= xmax; rows with ymin <= HS - r - 0.5 <= ymax
+    c0 = xp.maximum(xp.ceil(xp.clip(xmin - 0.5, -big, big)), 0).astype(np.int32)
+    c1 = xp.minimum(xp.floor(xp.clip(xmax - 0.5, -big, big)), WS - 1).astype(np.int32)
+    r0 = xp.maximum(xp.ceil(xp.clip(HS - ymax - 0.5, -big, big)), 0).astype(np.int32)
+    r1 = xp.minimum(xp.floor(xp.clip(HS - ymin - 0.5, -big, big)), HS - 1).astype(np.int32)
+    hit = fs["valid"] & (c0 <= c1) & (r0 <= r1)
+    tx0, tx1, ty0, ty1 = c0 // T, c1 // T, r0 // T, r1 // T
+    nx = xp.where(hit, tx1 - tx0 + 1, 0)
+    ny = xp.where(hit, ty1 - ty0 + 1, 0)
+    return (tx0, tx1, ty0, ty1), nx, ny, (ntx, nty)
+
+
+# --- the plan, from concrete geometry (NumPy) --------------------------------------------------
+
+
+def _numpy_scene(scene):
+    """The scene with every array as a float64/int NumPy array, or None if any is traced.
+
+    (Under `jax.grad` outside `jit`, `stop_gradient` of a tracer gives its concrete value.)
+    """
+    leaves, treedef = jax.tree_util.tree_flatten(scene)
+    out = []
+    for x in leaves:
+        if isinstance(x, jax.Array | np.ndarray):
+            v = concrete_value(jax.lax.stop_gradient(x))
+            if v is None:
+                return None
+            out.append(v.astype(np.float64) if np.issubdtype(v.dtype, np.floating) else v)
+        else:
+            out.append(x)
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def _plan_counts(ns, dtype) -> tuple[int, np.ndarray]:
+    """Conservative (total pairs, per-tile face counts) of a NumPy scene."""
+    r = ns.raster
+    clip, faces, _ = clip_vertices(ns, np)
+    scale = float(max(ns.width, ns.height) * r.samples)
+    with np.errstate(all="ignore"):
+        fs = face_setup(ns, clip, faces, np, w_eps=0.5 * W_EPS, area_eps=0.5 * AREA_EPS,
+                        cull_eps=1e-5 * scale * scale)
+        m = float(margin(r, dtype, np)) + _PLAN_SLACK
+        (tx0, tx1, ty0, ty1), nx, ny, (ntx, nty) = tile_ranges(ns, fs, m, np)
+    hit = (nx * ny) > 0
+    d = np.zeros((nty + 1, ntx + 1), np.int64)
+    for ty, tx, s in ((ty0, tx0, 1), (ty0, tx1 + 1, -1), (ty1 + 1, tx0, -1),
+                      (ty1 + 1, tx1 + 1, 1)):
+        np.add.at(d, (ty[hit], tx[hit]), s)
+    per_tile = np.cumsum(np.cumsum(d, axis=0), axis=1)[:nty, :ntx]
+    return int(np.sum(nx * ny)), per_tile.reshape(-1)
+
+
+def _phases(counts: np.ndarray, M: int, n_tiles: int, tile_pixels: int
+            ) -> tuple[tuple[int, int, int], ...]:
+    """Scan phases `(first round, end round, tiles)` over tiles sorted by face count.
+
+    Round m evaluates the m-th face of every tile that has one; with tiles sorted by count
+    (descending) those are a prefix, so phase p scans rounds [lo, hi) over only the first N_p
+    tiles (N_p rounded up to a multiple of n_tiles / 32, so small changes reuse the program).
+    The work is then about `sum_t count_t * T^2` instead of `n_tiles * M * T^2`. Each phase
+    is one more loop to compile, so neighbouring phases are merged while that adds less than
+    15% of the work (or the scan is small anyway), and there are at most `_MAX_PHASES`.
+    """
+    q = max(1, n_tiles // 32)
+    bounds = [0]
+    while bounds[-1] < M:
+        bounds.append(min(M, max(8, 2 * bounds[-1])))
+    ph = []
+    for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+        n = int(np.sum(counts > lo))
+        if n == 0:
+            break
+        ph.append([lo, hi, min(n_tiles, -(-n // q) * q)])
+    if not ph:
+        return ((0, 1, 1),)
+
+    def work(p):
+        return sum(n * (hi - lo) for lo, hi, n in p) * tile_pixels
+
+    while len(ph) > 1:
+        total = work(ph)
+        extra = [(ph[i - 1][2] - ph[i][2]) * (ph[i][1] - ph[i][0]) * tile_pixels
+                 for i in range(1, len(ph))]
+        i = int(np.argmin(extra)) + 1
+        if len(ph) <= _MAX_PHASES and extra[i - 1] > 0.15 * total and total > _SMALL_SCAN:
+            break
+        ph[i - 1][1] = ph[i][1]
+        del ph[i]
+    return tuple(tuple(p) for p in ph)
+
+
+def raster_plan(scene) -> RasterPlan:
+    """The static binning sizes for `scene` (computed with NumPy, nothing is compiled).
+
+    From concrete geometry (also under `jax.grad` outside `jit`): the (conservative) number of
+    (tile, face) pairs and largest tile's face count, rounded up to powers of two, and the
+    scan phases. Inside a user's `jit` (traced geometry): `RasterSettings.faces_per_tile` /
+    `tile_pairs` if set, else at most 256 faces per tile and 4 tiles per face, all tiles in one
+    phase; exceeding them raises at run time. To be exact inside `jit`, take
+    `difflight.raster_plan(scene)` outside it and set those two fields (with headroom).
+    """
+    r = scene.raster
+    n_faces = sum(o.mesh.faces.shape[0] for o in scene.objects)
+    n_tiles = -(-scene.width * r.samples // r.tile) * -(-scene.height * r.samples // r.tile)
+    ns = _numpy_scene(scene)
+    if ns is not None:
+        dtype = jnp.result_type(*[o.mesh.vertices for o in scene.objects])
+        total, per_tile = _plan_counts(ns, dtype)
+        fpt = _pow2(int(per_tile.max(initial=0)))
+        return RasterPlan(faces_per_tile=fpt, pairs=_pow2(total), exact=True,
+                          phases=_phases(per_tile, fpt, n_tiles, r.tile * r.tile))
+    fpt = r.faces_per_tile or min(_pow2(n_faces), _FALLBACK_FACES_PER_TILE)
+    pairs = r.tile_pairs or _pow2(_FALLBACK_PAIRS_PER_FACE * n_faces + n_tiles)
+    return RasterPlan(faces_per_tile=int(fpt), pairs=int(pairs), exact=False,
+                      phases=((0, int(fpt), n_tiles),))
+
+
+# --- binning (compiled, no gradient) ----------------------------------------------------------
+
+
+def bin_faces(scene, fs, m, plan: RasterPlan):
+    """(n_tiles, M) face indices per tile (draw order, -1 padded), faces per tile, an
+    overflow flag (capacity exceeded) and the tile grid `(ntx, nty)`."""
+    (tx0, tx1, ty0, ty1), nx, ny, (ntx, nty) = tile_ranges(scene, fs, m)
+    n = nx * ny
+    ends = jnp.cumsum(n)
+    total = ends[-1]
+    starts = ends - n
+    p = jnp.arange(plan.pairs, dtype=ends.dtype)
+    f = jnp.minimum(jnp.searchsorted(ends, p, side="right"), n.shape[0] - 1).astype(jnp.int32)
+    local = p - starts[f]
+    nxf = jnp.maximum(nx[f], 1)
+    tile = (ty0[f] + local // nxf) * ntx + (tx0[f] + local % nxf)
+    n_tiles = ntx * nty
+    key = jnp.where(p < total, tile, n_tiles).astype(jnp.int32)
+    key_sorted, f_sorted = jax.lax.sort((key, f), num_keys=1, is_stable=True)
+    t = jnp.arange(n_tiles, dtype=jnp.int32)
+    lo = jnp.searchsorted(key_sorted, t, side="left")
+    hi = jnp.searchsorted(key_sorted, t, side="right")
+    M = plan.faces_per_tile
+    idx = lo[:, None] + jnp.arange(M)[None, :]
+    tile_faces = jnp.where(idx < hi[:, None], f_sorted[jnp.minimum(idx, plan.pairs - 1)], -1)
+    overflow = (total > plan.pairs) | jnp.any(hi - lo > M)
+    return tile_faces, (hi - lo).astype(jnp.int32), overflow, (ntx, nty)

@@ -1,0 +1,181 @@
+"""Candidate search (no gradient): per sample, the K best triangles of its tile.
+
+A `jax.lax.scan` over rounds: round m evaluates face m of every tile on that tile's samples
+and updates per-sample running results, elementwise, so nothing of size pixels x faces is ever
+stored (XLA:CPU runs such a fused loop at a fraction of a nanosecond per face-sample, while a
+materialised (pixels, M) array followed by `top_k` costs tens of nanoseconds per element).
+
+- hard: the nearest covering face. A sample centre is inside when every edge function is
+  positive, or zero on a *top* or *left* edge (GL's fill convention, y up: a top edge is
+  horizontal with the inside below it, a left edge has the inside on its right), so a centre
+  exactly on an edge shared by two triangles belongs to exactly one of them. Depth test
+  GL_LESS on the window depth interpolated linearly in screen space, against the cleared
+  depth 1; ties keep the earlier face (draw order). A sample exists only where `z_w >= 0`
+  (the near plane clips per fragment).
+- soft: the K largest selection keys, kept sorted by insertion. The key estimates the
+  softmax logit `log D + z_n / gamma` of `_raster.py` as `min(0, s|s| / sigma) + (1 - z) /
+  gamma`, `s` the signed distance to the nearest edge *line* (exact inside, a lower bound of
+  the distance outside), so the kept candidates are those with the largest weights. A face
+  qualifies within the margin distance `m` of its triangle.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from ._binning import RasterPlan
+from ._numerics import safe_divide
+
+__all__ = ["edge_table", "n_candidates", "tile_candidates", "PACKED_TABLE"]
+
+
+def edge_table(fs):
+    """Per face, as separate (F,) arrays: edge coefficients (a, b, c) with `e = a x + b y + c`
+    >= 0 inside, top-left flags and 1/|edge| for the three edges, then 1/|A|, the corner depths
+    and validity.
+
+    Each edge's coefficients are computed from its endpoints in a canonical order (lexicographic
+    on (x, y)) and then negated as needed, so two triangles sharing an edge get exactly opposite
+    edge functions: a sample exactly on the edge has e == 0 in both and the top-left rule gives
+    it to exactly one of them.
+    """
+    x, y = fs["x"], fs["y"]
+    s = jnp.where(fs["area"] > 0, 1.0, -1.0)
+    cols = []
+    for i in range(3):
+        px, py = x[(i + 1) % 3], y[(i + 1) % 3]
+        qx, qy = x[(i + 2) % 3], y[(i + 2) % 3]
+        swap = (qx < px) | ((qx == px) & (qy < py))
+        ax, ay = jnp.where(swap, qx, px), jnp.where(swap, qy, py)
+        bx, by = jnp.where(swap, px, qx), jnp.where(swap, py, qy)
+        # e = (bx - ax)(Y - ay) - (by - ay)(X - ax) = a X + b Y + c
+        a = -(by - ay)
+        b = bx - ax
+        c = (by - ay) * ax - (bx - ax) * ay
+        sign = jnp.where(swap, -1.0, 1.0) * s
+        a, b, c = a * sign, b * sign, c * sign
+        # direction of the edge walked counter-clockwise (inside on the left)
+        dx, dy = (qx - px) * s, (qy - py) * s
+        top_left = (dy < 0) | ((dy == 0) & (dx < 0))
+        inv_len = safe_divide(1.0, jnp.sqrt(dx * dx + dy * dy))
+        cols += [a, b, c, top_left.astype(a.dtype), inv_len]
+    inv_area = safe_divide(1.0, jnp.abs(fs["area"]))
+    cols += [inv_area, fs["z"][0], fs["z"][1], fs["z"][2], fs["valid"].astype(inv_area.dtype)]
+    return tuple(cols)  # 20 arrays of shape (F,)
+
+
+PACKED_TABLE = False  # measured in benchmarks/bench_layout.py: separate arrays are faster
+
+
+def n_candidates(settings) -> int:
+    """K of the Fragments: `candidates` in soft mode, 1 in hard mode (only the visible face
+    has a non-zero weight there, so only it is kept)."""
+    return 1 if settings.mode == "hard" else settings.candidates
+
+
+def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, tiles_xy,
+                    margin):
+    """Per sample, the K best candidate faces, by scans over the tiles' face lists.
+
+    Round m evaluates face m of every tile on all of that tile's pixels and updates per-pixel
+    running results (elementwise; nothing of size pixels x faces is stored):
+
+    - hard: the nearest covering face, `z < z_best` (GL_LESS against the depth cleared to 1;
+      ties keep the earlier face, as GL's draw order does);
+    - soft: the K largest selection keys `min(0, s |s| / sigma) + (1 - z) / gamma`, an
+      estimate of the softmax logit `log D + z_n / gamma` (`s` the signed distance to the
+      nearest edge line, output pixels), kept sorted by insertion; a face qualifies within
+      the margin distance of the triangle.
+
+    Tiles are sorted by face count (descending) so that the rounds of each phase run over a
+    prefix of them only (see `_phases`).
+    """
+    r = scene.raster
+    S, T = r.samples, r.tile
+    HS, WS = scene.height * S, scene.width * S
+    ntx, nty = tiles_xy
+    soft = r.mode == "soft"
+    K = n_candidates(r)
+    dtype = table[0].dtype
+    n_tiles = tile_faces.shape[0]
+    order = jnp.argsort(-tile_counts, stable=True).astype(jnp.int32)
+    tf = tile_faces[order]
+    jj = jnp.tile(jnp.arange(T), T)
+    ii = jnp.repeat(jnp.arange(T), T)
+    X_all = ((order % ntx)[:, None] * T + jj[None, :]).astype(dtype) + 0.5     # (n_tiles, T*T)
+    Y_all = HS - ((order // ntx)[:, None] * T + ii[None, :]).astype(dtype) - 0.5
+    packed = jnp.stack(table, axis=-1) if PACKED_TABLE else None
+
+    def fetch(ids):
+        i = jnp.maximum(ids, 0)
+        if PACKED_TABLE:
+            g = packed[i]
+            return [g[:, k] for k in range(len(table))]
+        return [col[i] for col in table]
+
+    if soft:
+        tiny = float(jnp.finfo(dtype).tiny)
+        inv_sig = 1.0 / (jnp.maximum(jnp.asarray(r.sigma, dtype), tiny) * (S * S))
+        inv_gam = 1.0 / jnp.maximum(jnp.asarray(r.gamma, dtype), tiny)
+
+    def make_step(X, Y):
+        def step(carry, ids):
+            d = fetch(ids)
+            inside = ((ids >= 0) & (d[19] > 0))[:, None]
+            es = []
+            sd = None
+            for i in range(3):
+                a, b, c, tl, il = (d[5 * i + k][:, None] for k in range(5))
+                e = a * X + b * Y + c
+                es.append(e)
+                if soft:
+                    di = e * il
+                    sd = di if sd is None else jnp.minimum(sd, di)
+                else:
+                    inside = inside & ((e > 0) | ((e == 0) & (tl > 0)))
+            z0, z1, z2 = d[16][:, None], d[17][:, None], d[18][:, None]
+            if not soft:
+                z = (es[0] * z0 + es[1] * z1 + es[2] * z2) * d[15][:, None]
+                zbest, fbest = carry
+                take = inside & (z >= 0) & (z < zbest)
+                return (jnp.where(take, z, zbest), jnp.where(take, ids[:, None], fbest)), None
+            lc = [jnp.maximum(e, 0.0) for e in es]
+            tot = lc[0] + lc[1] + lc[2]
+            good = tot > 0
+            z = jnp.where(good, (lc[0] * z0 + lc[1] * z1 + lc[2] * z2)
+                          / jnp.where(good, tot, 1.0), (z0 + z1 + z2) / 3.0)
+            inside = inside & (sd >= -margin) & (z >= 0) & (z < 1)
+            key = jnp.minimum(sd * jnp.abs(sd) * inv_sig, 0.0) + (1.0 - z) * inv_gam
+            key = jnp.where(inside, key, -jnp.inf)
+            keys, faces = carry
+            fid = jnp.broadcast_to(ids[:, None], key.shape)
+            new_k, new_f = [], []
+            for j in range(K):
+                above = key > keys[j]
+                if j == 0:
+                    new_k.append(jnp.where(above, key, keys[0]))
+                    new_f.append(jnp.where(above, fid, faces[0]))
+                else:
+                    prev = key > keys[j - 1]
+                    new_k.append(jnp.where(above, jnp.where(prev, keys[j - 1], key), keys[j]))
+                    new_f.append(jnp.where(above, jnp.where(prev, faces[j - 1], fid), faces[j]))
+            return (tuple(new_k), tuple(new_f)), None
+        return step
+
+    shape = X_all.shape
+    if soft:
+        state = (tuple(jnp.full(shape, -jnp.inf, dtype) for _ in range(K)),
+                 tuple(jnp.full(shape, -1, jnp.int32) for _ in range(K)))
+    else:
+        state = (jnp.ones(shape, dtype), jnp.full(shape, -1, jnp.int32))
+    for lo, hi, n in plan_.phases:
+        sub = jax.tree_util.tree_map(lambda a, n=n: a[:n], state)
+        sub, _ = jax.lax.scan(make_step(X_all[:n], Y_all[:n]), sub, tf[:n, lo:hi].T)
+        state = jax.tree_util.tree_map(lambda a, b, n=n: a.at[:n].set(b), state, sub)
+    faces = state[1] if soft else (state[1],)
+    out = jnp.stack(faces, axis=-1)
+    out = jnp.zeros_like(out).at[order].set(out)       # back to raster order of tiles
+    out = out.reshape(nty, ntx, T, T, K).transpose(0, 2, 1, 3, 4)
+    out = out.reshape(nty * T, ntx * T, K)
+    return out[:HS, :WS]

@@ -1,0 +1,279 @@
+"""Fitting machinery: free-parameter paths, bounds, uncertainty maths, solvers, progress, errors.
+
+The solver tests use the analytic `points_backend` (GL's equation on sphere points, no
+rasteriser) so each compiled program is small; the image tests are in test_fit_*.py.
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from fit_scenes import (
+    PLASTIC,
+    WRONG,
+    material_rel_error,
+    points_backend,
+    sphere_scene,
+    white_point,
+    with_material,
+)
+
+import difflight as dl
+import fitting
+from fitting import _free as F
+from fitting._uncertainty import analyse
+
+# --- paths ---------------------------------------------------------------------------------
+
+
+def test_default_free_is_first_material_rgb_and_shininess():
+    ps = fitting.parse_free(sphere_scene(), None)
+    assert [p.path for p in ps] == [f"objects[0].material.{f}" for f in
+                                    ("ambient", "diffuse", "specular", "shininess")]
+    assert [p.labels for p in ps[:3]] == [("r", "g", "b")] * 3  # alpha held
+    assert ps[3].labels == () and ps[3].bound_text == "[0, 128]"
+
+
+def test_paths_aliases_selectors_and_merging():
+    s = sphere_scene()
+    (p,) = fitting.parse_free(s, ["material.diffuse", "material.diffuse[3]"])
+    assert p.path == "objects[0].material.diffuse" and p.labels == ("r", "g", "b", "a")
+    (p,) = fitting.parse_free(s, ["k_s"])
+    assert p.path == "objects[0].material.specular"
+    (p,) = fitting.parse_free(s, ["light.position"])
+    assert p.path == "lights[0].position" and p.labels == ("x", "y", "z") and p.kind == "none"
+    (p,) = fitting.parse_free(s, ["lights[0].diffuse.g"])
+    assert p.components == (1,) and p.bound_text == ">= 0"
+    (p,) = fitting.parse_free(s, ["objects[0].transform[0, 3]"])
+    assert p.components == (3,) and not p.shading
+    (p,) = fitting.parse_free(s, ["lights[0].spot_direction"])
+    assert p.kind == "direction" and p.n_local == 2
+
+
+def test_directional_light_position_is_a_direction():
+    s = sphere_scene(lights=[dl.Light.directional((1.0, 2.0, 2.0), diffuse=(1, 1, 1, 1))])
+    (p,) = fitting.parse_free(s, ["lights[0].position"])
+    assert p.kind == "direction" and p.labels == ("x", "y", "z")
+
+
+@pytest.mark.parametrize("bad", ["material.difuse", "lights[3].position", "objects[0].materal",
+                                 "material.diffuse.q", "material.diffuse[7]", "camera.fov",
+                                 "back_material.diffuse", "@@"])
+def test_unknown_path_lists_valid_paths(bad):
+    with pytest.raises(ValueError) as e:
+        fitting.parse_free(sphere_scene(), [bad])
+    msg = str(e.value)
+    assert repr(bad) in msg and "valid paths:" in msg and "objects[0].material.diffuse" in msg
+    assert "\n" not in msg
+
+
+def test_did_you_mean():
+    with pytest.raises(ValueError, match="did you mean 'objects\\[0\\].material.diffuse'|"
+                                         "did you mean 'material.diffuse'"):
+        fitting.parse_free(sphere_scene(), ["material.difuse"])
+
+
+# --- reparametrisation ------------------------------------------------------------------------
+
+
+def test_fold_is_identity_inside_and_stays_in_bounds():
+    s = sphere_scene()
+    ps = fitting.parse_free(s, ["material.diffuse", "material.shininess",
+                                "lights[0].constant_attenuation", "lights[0].spot_direction"])
+    x0 = F.start_values(s, ps)
+    z0, consts = F.to_internal(ps, x0, jnp.float64)
+    back = F.to_scene(ps, consts, z0)
+    for a, b in zip(back, x0, strict=True):
+        np.testing.assert_allclose(np.asarray(a), b, rtol=1e-12, atol=1e-12)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        z = z0 + rng.normal(scale=20.0, size=z0.shape)
+        d, sh, kc, sd = (np.asarray(v) for v in F.to_scene(ps, consts, z))
+        assert np.all((d >= 0) & (d <= 1)) and 0 <= sh[0] <= 128 and kc[0] >= 0
+        np.testing.assert_allclose(np.linalg.norm(sd), np.linalg.norm(x0[3]), rtol=1e-12)
+    # Inside the bounds the map is linear with slope = scale; the gradient is finite at bounds.
+    jac = jax.jacfwd(lambda z: jnp.concatenate(F.to_scene(ps, consts, z)))(z0)
+    assert np.all(np.isfinite(np.asarray(jac)))
+    np.testing.assert_allclose(np.diag(np.asarray(jac))[:3], 1.0)
+    at0 = z0.at[0].set(0.0)  # diffuse.r exactly on its lower bound
+    j0 = jax.jacfwd(lambda z: F.to_scene(ps, consts, z)[0])(at0)
+    assert np.all(np.isfinite(np.asarray(j0))) and abs(float(j0[0, 0])) == 1.0
+
+
+def test_direction_chart_covers_the_sphere():
+    d0 = jnp.asarray([0.0, 0.0, 1.0])
+    basis = F.tangent_basis(d0)
+    np.testing.assert_allclose(np.asarray(basis.T @ basis), np.eye(2), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(basis.T @ d0), 0.0, atol=1e-12)
+    far = F._expmap(d0, basis, jnp.asarray([np.pi * 0.999, 0.0]))
+    assert float(far[2]) < -0.99  # the antipode is reachable
+    g = jax.jacfwd(lambda v: F._expmap(d0, basis, v))(jnp.zeros(2))
+    np.testing.assert_allclose(np.asarray(g), np.asarray(basis), atol=1e-12)
+
+
+def test_start_outside_bounds_or_nan_is_refused():
+    s = sphere_scene()
+    nan_scene = eqx.tree_at(lambda s: s.objects[0].material.diffuse, s,
+                            jnp.asarray([jnp.nan, 0.5, 0.5, 1.0]))
+    tgt = np.zeros((32, 32, 3))
+    with pytest.raises(ValueError, match="start value of objects\\[0\\].material.diffuse is not "
+                                         "finite"):
+        fitting.fit(nan_scene, tgt, backend=points_backend())
+    big = eqx.tree_at(lambda s: s.lights[0].diffuse, s, jnp.asarray([-0.5, 1.0, 1.0, 1.0]))
+    with pytest.raises(ValueError, match="outside its range >= 0"):
+        fitting.fit(big, tgt, free=["lights[0].diffuse"], backend=points_backend())
+
+
+def test_bad_targets_and_options():
+    s = sphere_scene()
+    with pytest.raises(ValueError, match="32x32"):
+        fitting.fit(s, np.zeros((16, 16, 3)), backend=points_backend())
+    with pytest.raises(ValueError, match="NaN or inf"):
+        fitting.fit(s, np.full((32, 32, 3), np.nan), backend=points_backend())
+    with pytest.raises(ValueError, match="unknown solver 'newton'"):
+        fitting.fit(s, np.zeros((32, 32, 3)), solver="newton", backend=points_backend())
+    with pytest.raises(ValueError, match="views: got 2 for 1 targets"):
+        fitting.fit(s, np.zeros((32, 32, 3)), views=[s, s], backend=points_backend())
+    with pytest.raises(ValueError, match="masks\\[0\\] has shape"):
+        fitting.fit(s, np.zeros((32, 32, 3)), masks=np.ones((8, 8)), backend=points_backend())
+
+
+# --- uncertainty maths -------------------------------------------------------------------------
+
+
+def _params(n):
+    return tuple(F.FreeParam(path=f"p{i}", keys=("objects", 0, "material", "shininess"),
+                             components=(0,), labels=(), kind="none") for i in range(n))
+
+
+def test_stderr_equals_sigma2_inverse_normal_matrix():
+    rng = np.random.default_rng(1)
+    m, n = 200, 4
+    J = rng.normal(size=(m, n))
+    r = rng.normal(scale=0.01, size=m)
+    R = np.linalg.qr(J, mode="r")
+    ps = _params(n)
+    unc = analyse(R, np.eye(n), np.ones(n), float(r @ r), m, ps, noise=1e-6)
+    sigma2 = (r @ r) / (m - n)
+    want = np.sqrt(np.diag(sigma2 * np.linalg.inv(J.T @ J)))
+    np.testing.assert_allclose(unc.stderr, want, rtol=1e-10)
+    assert not unc.undetermined.any() and not unc.combinations
+
+
+def test_exact_ambiguity_is_named_and_gets_inf():
+    rng = np.random.default_rng(2)
+    m = 300
+    a = rng.uniform(0.1, 1, m)
+    b = rng.uniform(0.1, 1, m)
+    # r = l * k * a + c * b : columns d/dl = k a, d/dk = l a are parallel.
+    lval, kval = 0.8, 0.5
+    J = np.stack([kval * a, lval * a, b], axis=1)
+    R = np.linalg.qr(J, mode="r")
+    ps = _params(3)
+    unc = analyse(R, np.eye(3), np.asarray([lval, kval, 1.0]), 1e-20, m, ps)
+    assert unc.undetermined.tolist() == [True, True, False]
+    assert unc.combinations[0][0] == ("p0", "p1")
+    assert np.isinf(unc.stderr[:2]).all() and np.isfinite(unc.stderr[2])
+    assert "p0 x p1" in unc.warnings()[0]
+
+
+# --- solvers on the analytic model ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def points_target():
+    s = sphere_scene(PLASTIC)
+    return np.asarray(points_backend().render(s))
+
+
+@pytest.mark.parametrize("solver", ["lm", "gn", "dogleg", "bfgs"])
+def test_every_solver_recovers_plastic_on_points(solver, points_target):
+    r = fitting.fit(sphere_scene(WRONG), points_target, solver=solver, max_steps=400,
+                    backend=points_backend())
+    assert r.success, r.summary()
+    assert np.max(material_rel_error(r, PLASTIC)) < 1e-4, r.summary()
+    assert r.result == "converged" and r.code == 0
+
+
+def test_adam_reports_its_result_and_goes_downhill(points_target):
+    r = fitting.fit(sphere_scene(WRONG), points_target, solver="adam", learning_rate=3e-2,
+                    max_steps=300, warm_start=False, backend=points_backend())
+    assert r.steps == len(r.history) and r.steps <= 300
+    assert r.history[-1] < 0.05 * r.history[0]
+    assert r.result in ("converged", "max_steps") and isinstance(r.message, str)
+    assert r.success == (r.result == "converged")
+
+
+def test_progress_history_and_timings(points_target):
+    calls = []
+    r = fitting.fit(sphere_scene(WRONG), points_target, warm_start=False,
+                    progress=lambda step, loss, t: calls.append((int(step), float(loss), t)),
+                    backend=points_backend())
+    assert [c[0] for c in calls] == list(range(1, r.steps + 1))
+    np.testing.assert_allclose([c[1] for c in calls], r.history)
+    assert all(b[2] >= a[2] >= 0 for a, b in zip(calls, calls[1:], strict=False))
+    assert r.param_history.shape == (r.steps, 10)
+    np.testing.assert_allclose(r.param_history[-1], np.concatenate(list(r.values.values())),
+                               rtol=1e-6)
+    assert r.compile_time >= 0 and r.solve_time > 0 and np.all(np.diff(r.history) <= 1e-15)
+    d = r.as_dict()
+    assert d["result"] == "converged" and len(d["parameters"]) == 10 and d["history"]
+    assert set(d["parameters"][0]) == {"name", "path", "start", "value", "stderr", "bound",
+                                       "at_bound", "undetermined"}
+    text = r.summary()
+    assert "objects[0].material.shininess" in text and "result: converged" in text
+
+
+def test_masks_and_weights(points_target):
+    # Corrupt the left half of the target: masked out, the fit is still exact.
+    bad = points_target.copy()
+    bad[:, :16, :3] = 0.9
+    mask = np.ones((32, 32), bool)
+    mask[:, :16] = False
+    r = fitting.fit(sphere_scene(WRONG), bad, masks=mask, backend=points_backend())
+    assert r.success and np.max(material_rel_error(r, PLASTIC)) < 1e-4
+    assert r.n_residuals == 32 * 16 * 3
+    w = np.where(mask, 1.0, 0.0)
+    r2 = fitting.fit(sphere_scene(WRONG), bad, weights=w, backend=points_backend())
+    np.testing.assert_allclose(r2.param_history[-1], r.param_history[-1], rtol=1e-6)
+
+
+def test_warm_start_lowers_the_start_loss(points_target):
+    cold = fitting.fit(sphere_scene(WRONG), points_target, warm_start=False, max_steps=1,
+                       backend=points_backend())
+    warm = fitting.fit(sphere_scene(WRONG), points_target, warm_start=True, max_steps=1,
+                       backend=points_backend())
+    assert warm.history[0] < 0.1 * cold.history[0]
+    assert warm.warm_start_time > 0
+
+
+def test_fitted_scene_holds_the_values_in_scene_units(points_target):
+    r = fitting.fit(sphere_scene(WRONG), points_target, backend=points_backend())
+    m = r.scene.objects[0].material
+    np.testing.assert_allclose(np.asarray(m.diffuse)[:3], np.asarray(PLASTIC.diffuse)[:3],
+                               rtol=1e-6)
+    assert float(m.diffuse[3]) == float(WRONG.diffuse[3])  # alpha held
+    np.testing.assert_allclose(float(m.shininess), 20.0, rtol=1e-6)
+
+
+def test_repeated_fits_compile_once_on_points(points_target):
+    s = sphere_scene(WRONG)
+    fitting.fit(s, points_target, backend=points_backend())
+    n0, w0 = dl.trace_count("fit"), dl.trace_count("fit_warm_start")
+    other = with_material(s, dl.Material(ambient=(0.3, 0.2, 0.1, 1), diffuse=(0.2, 0.6, 0.5, 1),
+                                         specular=(0.3, 0.3, 0.2, 1), shininess=10.0))
+    r = fitting.fit(other, points_target * 0.9, backend=points_backend())
+    assert dl.trace_count("fit") == n0 and dl.trace_count("fit_warm_start") == w0
+    assert r.compile_time == 0.0
+    # A new structure (another free set) compiles anew.
+    fitting.fit(s, points_target, free=["material.diffuse"], backend=points_backend())
+    assert dl.trace_count("fit") == n0 + 1
+
+
+def test_light_colour_fit_on_points():
+    truth = sphere_scene(PLASTIC, lights=[white_point(diffuse=(0.9, 0.7, 0.5, 1))])
+    tgt = points_backend().render(truth)
+    start = sphere_scene(PLASTIC, lights=[white_point(diffuse=(0.3, 0.3, 0.3, 1))])
+    r = fitting.fit(start, tgt, free=["lights[0].diffuse"], backend=points_backend())
+    np.testing.assert_allclose(r.value("lights[0].diffuse"), [0.9, 0.7, 0.5], rtol=1e-6)

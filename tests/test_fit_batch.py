@@ -1,0 +1,85 @@
+"""fit_batch: independent fits vmapped in one program, and sharded over local devices."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+from fit_scenes import (MATTE, METAL, PLASTIC, WRONG, material_rel_error, points_backend,
+                        sphere_scene)
+
+import difflight as dl
+import fitting
+
+MATERIALS = [PLASTIC, METAL, dl.Material(ambient=(0.2, 0.15, 0.1, 1),
+                                         diffuse=(0.4, 0.5, 0.6, 1),
+                                         specular=(0.3, 0.2, 0.4, 1), shininess=8.0)]
+
+
+def test_batch_of_materials_from_images():
+    tgts = np.stack([np.asarray(dl.render(sphere_scene(m))) for m in MATERIALS])
+    res = fitting.fit_batch(sphere_scene(WRONG), tgts, warm_start=False)
+    assert len(res) == 3 and res.success.all(), res.summary()
+    for r, m in zip(res, MATERIALS, strict=True):
+        assert np.max(material_rel_error(r, m)) < 1e-3, r.summary()
+    # the same batch structure again: no new compile
+    n = dl.trace_count("fit_batch")
+    again = fitting.fit_batch(sphere_scene(WRONG), tgts[::-1], warm_start=False)
+    assert dl.trace_count("fit_batch") == n and again.compile_time == 0.0
+    assert np.max(material_rel_error(again[0], MATERIALS[2])) < 1e-3
+
+
+def test_batch_matches_single_fits_and_reports_per_item():
+    be = points_backend()
+    tgts = [np.asarray(be.render(sphere_scene(m))) for m in (PLASTIC, MATTE)]
+    starts = [sphere_scene(WRONG), sphere_scene(PLASTIC)]
+    res = fitting.fit_batch(starts, tgts, backend=be, warm_start=False)
+    singles = [fitting.fit(s, t, backend=be, warm_start=False)
+               for s, t in zip(starts, tgts, strict=True)]
+    for b, s in zip(res, singles, strict=True):
+        np.testing.assert_allclose(b.param_history[-1], s.param_history[-1], rtol=1e-6,
+                                   atol=1e-9)
+        assert b.steps == s.steps and b.result == s.result
+    # per item uncertainty: the matte item's shininess is undetermined, the plastic's is not
+    assert [p.undetermined for p in res[0].parameters if "shininess" in p.name] == [False]
+    assert [p.undetermined for p in res[1].parameters if "shininess" in p.name] == [True]
+
+
+_SHARDED = textwrap.dedent("""
+    import os, sys, json
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    sys.path.insert(0, sys.argv[1])
+    import numpy as np
+    import fitting
+    from fit_scenes import PLASTIC, METAL, MATTE, WRONG, points_backend, sphere_scene
+    be = points_backend()
+    tgts = np.stack([np.asarray(be.render(sphere_scene(m))) for m in (PLASTIC, METAL, MATTE)])
+    kw = dict(backend=be, warm_start=False)
+    multi = fitting.fit_batch(sphere_scene(WRONG), tgts, **kw)
+    one = fitting.fit_batch(sphere_scene(WRONG), tgts, devices=jax.devices()[:1], **kw)
+    print(json.dumps(dict(
+        n_devices=len(jax.devices()), devices=multi.devices,
+        output_devices=multi.output_devices, one_output_devices=one.output_devices,
+        spec=str(multi.sharding.spec),
+        diff=float(max(np.max(np.abs(a.param_history[-1] - b.param_history[-1]))
+                       for a, b in zip(list(multi)[:2], list(one)[:2]))),
+        success=[bool(r.success) for r in multi])))
+""")
+
+
+def test_sharded_over_two_cpu_devices_in_a_subprocess():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    out = subprocess.run([sys.executable, "-c", _SHARDED, os.path.dirname(__file__)],
+                         capture_output=True, text=True, env=env, timeout=600, cwd=root)
+    assert out.returncode == 0, out.stderr[-3000:]
+    import json
+    info = json.loads(out.stdout.strip().splitlines()[-1])
+    assert info["n_devices"] == 2 and info["devices"] == 2
+    assert info["output_devices"] == 2 and info["one_output_devices"] == 1
+    assert info["spec"] == "PartitionSpec('batch',)"
+    assert info["diff"] < 1e-9 and all(info["success"][:2])

@@ -1,0 +1,169 @@
+"""Lights recovered from rendered images, and the light-intensity x albedo ambiguity.
+
+Scene size: the sphere's diameter, 2. Targets are 32 x 32 (spots 48 x 48) renders.
+"""
+
+import dataclasses
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from fit_scenes import PLASTIC, sphere_scene, white_point, with_material
+
+import difflight as dl
+import fitting
+
+SCENE_SIZE = 2.0
+
+
+@pytest.mark.parametrize("shading,mode", [
+    ("phong", "hard"), pytest.param("gouraud", "soft", marks=pytest.mark.slow)])
+def test_point_light_position(shading, mode):
+    p = np.array([1.5, -2.0, 2.5])
+    tgt = dl.render(sphere_scene(lights=[white_point(p)], shading=shading, mode=mode))
+    start = sphere_scene(lights=[white_point(p + [0.6, 0.5, -0.4])], shading=shading, mode=mode)
+    r = fitting.fit(start, tgt, free=["lights[0].position"], warm_start=False)
+    assert r.success, r.summary()
+    assert np.linalg.norm(r.value("lights[0].position") - p) < 1e-3 * SCENE_SIZE
+    w = np.asarray(r.scene.lights[0].position)[3]
+    assert w == 1.0  # w held
+
+
+def test_attenuation_factors():
+    p = np.array([0.9, -1.2, 1.5])
+    att = dict(constant_attenuation=0.5, linear_attenuation=0.3, quadratic_attenuation=0.1)
+    tgt = dl.render(sphere_scene(lights=[white_point(p, **att)]))
+    start = sphere_scene(lights=[white_point(p, constant_attenuation=1.0, linear_attenuation=0.05,
+                                             quadratic_attenuation=0.3)])
+    free = [f"lights[0].{k}" for k in att]
+    r = fitting.fit(start, tgt, free=free, warm_start=False)
+    assert r.success, r.summary()
+    for k, v in att.items():
+        np.testing.assert_allclose(r.value(f"lights[0].{k}"), v, rtol=1e-6)
+
+
+# --- spot lights -------------------------------------------------------------------------------
+
+SPOT_AT = np.array([0.9, -1.2, 1.5])
+_aim = -SPOT_AT / np.linalg.norm(SPOT_AT)
+SPOT_DIR = (_aim + [0.05, 0.0, 0.03]) / np.linalg.norm(_aim + [0.05, 0.0, 0.03])
+START_DIR = (_aim + [-0.06, 0.08, 0.0]) / np.linalg.norm(_aim + [-0.06, 0.08, 0.0])
+SPOT_FREE = ["lights[0].spot_direction", "lights[0].spot_cutoff", "lights[0].spot_exponent"]
+SOFTNESS = 2e-3
+
+
+def _spot_scene(direction, cutoff, exponent):
+    light = dl.Light.spot(SPOT_AT, direction, cutoff, exponent, diffuse=(1, 1, 1, 1),
+                          specular=(1, 1, 1, 1))
+    return sphere_scene(lights=[light], n=48)
+
+
+def _angle_deg(a, b):
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    return np.degrees(np.arccos(np.clip(a @ b, -1, 1)))
+
+
+def test_spot_direction_cutoff_exponent_from_a_soft_edged_target():
+    """Target rendered with the model's own soft cone edge: recovered to ~1e-6."""
+    truth = _spot_scene(SPOT_DIR, 25.0, 10.0)
+    eff = tuple(dataclasses.replace(e, spot_softness=SOFTNESS)
+                for e in dl.scene_effects(truth, free=SPOT_FREE))
+    tgt = dl.render(truth, effects=eff)
+    r = fitting.fit(_spot_scene(START_DIR, 32.0, 3.0), tgt, free=SPOT_FREE,
+                    spot_softness=SOFTNESS, warm_start=False, max_steps=200)
+    assert r.success and r.spot_softness == SOFTNESS, r.summary()
+    assert _angle_deg(r.value("lights[0].spot_direction"), SPOT_DIR) < 1e-4
+    np.testing.assert_allclose(r.value("lights[0].spot_cutoff"), 25.0, rtol=1e-5)
+    np.testing.assert_allclose(r.value("lights[0].spot_exponent"), 10.0, rtol=1e-5)
+    # the direction keeps its length (GL normalises it) and stays a unit vector here
+    np.testing.assert_allclose(np.linalg.norm(r.value("lights[0].spot_direction")), 1.0)
+
+
+def test_spot_from_a_gl_hard_edged_target():
+    """Target with GL's hard cone edge; the fit's soft edge leaves a pixel-limited bias."""
+    tgt = dl.render(_spot_scene(SPOT_DIR, 25.0, 10.0))
+    r = fitting.fit(_spot_scene(START_DIR, 32.0, 3.0), tgt, free=SPOT_FREE,
+                    spot_softness=SOFTNESS, warm_start=False, max_steps=200)
+    assert r.result in ("converged", "target_not_reached"), r.summary()
+    assert r.rms < 0.01
+    assert _angle_deg(r.value("lights[0].spot_direction"), SPOT_DIR) < 0.05
+    assert abs(float(r.value("lights[0].spot_cutoff")[0]) - 25.0) < 0.1
+    assert abs(float(r.value("lights[0].spot_exponent")[0]) - 10.0) < 0.3
+
+
+def test_cone_edge_outside_the_image_leaves_the_cutoff_undetermined():
+    """A cone wider than the sphere: no pixel sees its edge, so the cutoff is not determined."""
+    tgt = dl.render(_spot_scene(SPOT_DIR, 60.0, 10.0))
+    r = fitting.fit(_spot_scene(SPOT_DIR, 70.0, 3.0), tgt, free=SPOT_FREE,
+                    spot_softness=SOFTNESS, warm_start=False, max_steps=200)
+    rows = {p.name: p for p in r.parameters}
+    assert rows["lights[0].spot_cutoff"].undetermined
+    assert not rows["lights[0].spot_exponent"].undetermined
+    np.testing.assert_allclose(r.value("lights[0].spot_exponent"), 10.0, rtol=1e-4)
+
+
+# --- the ambiguity ---------------------------------------------------------------------------------
+
+_GREY = jnp.asarray([0.3, 0.3, 0.3, 1.0])
+_FREE = ["lights[0].diffuse", "material.diffuse"]
+_HELPER_ON = dl.Light.directional((0.0, -1.0, 1.0), diffuse=(0.9, 0.9, 0.9, 1))
+_HELPER_OFF = dl.Light.directional((0.0, -1.0, 1.0))
+
+
+def _amb_scene(light_diffuse, material, helper):
+    return with_material(sphere_scene(lights=[white_point(diffuse=light_diffuse), helper]),
+                         material)
+
+
+def test_light_times_albedo_from_one_view_is_undetermined():
+    tgt = dl.render(_amb_scene((0.8, 0.7, 0.6, 1), PLASTIC, _HELPER_OFF))
+    start = _amb_scene((0.4, 0.4, 0.4, 1), eqx.tree_at(lambda m: m.diffuse, PLASTIC, _GREY),
+                       _HELPER_OFF)
+    r = fitting.fit(start, tgt, free=_FREE, warm_start=False)
+    # No divergence, no NaN: the fit reproduces the image with one of the many solutions.
+    assert r.success and r.rms < 1e-8, r.summary()
+    assert all(np.isfinite(p.value) for p in r.parameters)
+    assert all(p.undetermined and np.isinf(p.stderr) for p in r.parameters)
+    assert r.undetermined == [("lights[0].diffuse", "objects[0].material.diffuse")]
+    assert any("lights[0].diffuse x objects[0].material.diffuse" in w for w in r.warnings)
+    # what is determined is the product
+    prod = r.value("lights[0].diffuse") * r.value("material.diffuse")
+    np.testing.assert_allclose(prod, np.array([0.8, 0.7, 0.6]) * np.asarray(PLASTIC.diffuse)[:3],
+                               rtol=1e-6)
+
+
+def test_a_second_view_with_a_known_light_resolves_it():
+    truth = [_amb_scene((0.8, 0.7, 0.6, 1), PLASTIC, h) for h in (_HELPER_OFF, _HELPER_ON)]
+    tgts = [dl.render(s) for s in truth]
+    grey = eqx.tree_at(lambda m: m.diffuse, PLASTIC, _GREY)
+    views = [_amb_scene((0.4, 0.4, 0.4, 1), grey, h) for h in (_HELPER_OFF, _HELPER_ON)]
+    r = fitting.fit(views[0], tgts, views=views, free=_FREE, warm_start=False)
+    assert r.success, r.summary()
+    assert not r.undetermined and not any(p.undetermined for p in r.parameters)
+    np.testing.assert_allclose(r.value("lights[0].diffuse"), [0.8, 0.7, 0.6], rtol=1e-6)
+    np.testing.assert_allclose(r.value("material.diffuse"), np.asarray(PLASTIC.diffuse)[:3],
+                               rtol=1e-6)
+    # both fitted views carry the fitted values
+    for v in r.views:
+        np.testing.assert_allclose(np.asarray(v.lights[0].diffuse)[:3], [0.8, 0.7, 0.6],
+                                   rtol=1e-6)
+
+
+def test_views_as_functions_of_the_scene():
+    """A second camera given as a function of the fitted scene."""
+    cam2 = dl.Camera.look_at((3.0, 0.0, 1.0))
+    move = _move_camera(cam2)
+    truth = sphere_scene(PLASTIC)
+    tgts = [dl.render(truth), dl.render(move(truth))]
+    start = with_material(sphere_scene(), eqx.tree_at(lambda m: m.diffuse, PLASTIC, _GREY))
+    r = fitting.fit(start, tgts, views=[None, move], free=["material.diffuse"], warm_start=False)
+    assert r.success, r.summary()
+    np.testing.assert_allclose(r.value("material.diffuse"), np.asarray(PLASTIC.diffuse)[:3],
+                               rtol=1e-6)
+
+
+def _move_camera(cam):
+    def move(scene):
+        return eqx.tree_at(lambda s: s.camera, scene, cam)
+    return move

@@ -1,0 +1,245 @@
+"""Rasteriser rules: fill convention, degenerate input, near-plane clipping, soft -> hard,
+weights, supersampling, perspective-correct interpolation, re-shading and trace counts."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import difflight as dl
+
+LIGHT = dl.Light.point((0.5, -1.0, 3.0), diffuse=(1.0, 1.0, 1.0, 1.0),
+                       specular=(1.0, 1.0, 1.0, 1.0))
+MAT = dl.Material(diffuse=(0.6, 0.5, 0.4, 1.0), specular=(0.4, 0.4, 0.4, 1.0), shininess=10.0)
+
+
+def pixel_camera(w, h):
+    """Ortho camera whose object x, y are window coordinates (pixel centres at i + 0.5)."""
+    return dl.Camera(view=jnp.eye(4), projection=dl.ortho(0.0, w, 0.0, h, -10.0, 10.0))
+
+
+def tri_scene(vertices, faces, w=8, h=8, mode="hard", **raster):
+    mesh = dl.Mesh(vertices=jnp.asarray(vertices, jnp.float64), faces=np.asarray(faces),
+                   normals=jnp.tile(jnp.asarray([[0.0, 0.0, 1.0]]), (len(vertices), 1)))
+    return dl.Scene(objects=[dl.Object(mesh, material=MAT, shading="gouraud")],
+                    lights=[LIGHT], camera=pixel_camera(w, h), width=w, height=h,
+                    raster=dl.RasterSettings(mode=mode, **raster))
+
+
+def coverage(scene):
+    return np.asarray(dl.rasterize(scene).coverage)
+
+
+# --- GL's fill rule -------------------------------------------------------------------------
+
+def test_pixel_centres_on_a_shared_diagonal_are_covered_exactly_once():
+    # A square split along its diagonal, with every corner and the whole diagonal on pixel
+    # centres (i + 0.5, i + 0.5): each centre is covered by exactly one of the two triangles.
+    n = 8
+    lo, hi = 0.5, n - 0.5
+    v = [(lo, lo, 0.0), (hi, lo, 0.0), (hi, hi, 0.0), (lo, hi, 0.0)]
+    a = coverage(tri_scene(v, [(0, 1, 2)], n, n))
+    b = coverage(tri_scene(v, [(0, 2, 3)], n, n))
+    both = coverage(tri_scene(v, [(0, 1, 2), (0, 2, 3)], n, n))
+    # interior diagonal centres (i + .5, i + .5), i = 1 .. n-2; row 0 is the top of the image
+    diag = np.array([[r == n - 1 - c and 0 < c < n - 1 for c in range(n)] for r in range(n)])
+    assert np.all(a[diag] + b[diag] == 1.0)
+    np.testing.assert_array_equal(a + b, both)
+    assert set(np.unique(a + b)) <= {0.0, 1.0}
+    # top-left rule: the left column (x = 0.5) and top row (y = n - 0.5) are inside,
+    # the right column and the bottom row (edges through centres too) are not.
+    assert both[:, 0][:-1].all() and both[0, :-1].all()
+    assert not both[:, -1].any() and not both[-1, :].any()
+
+
+def test_fan_around_a_pixel_centre_covers_it_once():
+    # Eight triangles around the centre (8.5, 8.5), with spokes through pixel centres. The
+    # image is 16 wide so that window coordinates are exact (no rounding in glOrtho's scale).
+    c = (8.5, 8.5, 0.0)
+    ring = [(8.5 + dx, 8.5 + dy, 0.0) for dx, dy in
+            [(3, 0), (3, 3), (0, 3), (-3, 3), (-3, 0), (-3, -3), (0, -3), (3, -3)]]
+    total = np.zeros((16, 16))
+    for k in range(8):
+        v = [c, ring[k], ring[(k + 1) % 8]]
+        total += coverage(tri_scene(v, [(0, 1, 2)], 16, 16))
+    assert set(np.unique(total)) <= {0.0, 1.0}
+    assert total[16 - 1 - 8, 8] == 1.0       # the centre pixel (row from the top)
+    # the 7 x 7 centres of the square [5.5, 11.5]^2 minus its right column and bottom row
+    assert total.sum() == 36
+    assert total[4:10, 5:11].all()
+
+
+def test_clockwise_triangle_and_culling():
+    v = [(1.0, 1.0, 0.0), (7.0, 1.0, 0.0), (1.0, 7.0, 0.0)]
+    ccw, cw = [(0, 1, 2)], [(0, 2, 1)]
+    assert coverage(tri_scene(v, ccw, cull="back")).sum() > 0
+    assert coverage(tri_scene(v, cw, cull="back")).sum() == 0
+    assert coverage(tri_scene(v, cw, cull="back", front_face="cw")).sum() > 0
+    assert coverage(tri_scene(v, ccw, cull="front_and_back")).sum() == 0
+    fr = dl.rasterize(tri_scene(v, cw))
+    assert not np.asarray(fr.front_facing)[np.asarray(fr.face) >= 0].any()
+
+
+# --- degenerate input -------------------------------------------------------------------------
+
+DEGENERATE = [
+    [(1.0, 1.0, 0.0), (6.0, 6.0, 0.0), (3.5, 3.5, 0.0)],     # collinear
+    [(2.0, 2.0, 0.0), (2.0, 2.0, 0.0), (6.0, 1.0, 0.0)],     # two equal corners
+    [(3.3, 3.3, 0.0), (3.3, 3.3, 0.0), (3.3, 3.3, 0.0)],     # a point
+    [(1.0, 4.0, -1.0), (7.0, 4.0, -1.0), (4.0, 4.0, 1.0)],   # edge-on: in a plane y = 4
+]
+
+
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+@pytest.mark.parametrize("k", range(len(DEGENERATE)))
+def test_degenerate_and_edge_on_triangles_cover_nothing(mode, k):
+    v = jnp.asarray(DEGENERATE[k])
+
+    def loss(verts):
+        scene = tri_scene(verts, [(0, 1, 2)], mode=mode, sigma=0.5, gamma=1e-2)
+        img = dl.render(scene)
+        return jnp.sum(img ** 2), img
+
+    (val, img), g = jax.value_and_grad(loss, has_aux=True)(v)
+    assert np.all(np.asarray(img[..., 3]) == 0.0)
+    assert np.isfinite(val) and np.all(np.isfinite(np.asarray(g)))
+
+
+def test_vertices_behind_the_eye_drop_the_triangle_and_stay_finite():
+    cam = dl.Camera.look_at((0.0, 0.0, 3.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+    v = jnp.asarray([[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 5.0],   # behind the eye
+                     [-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 3.0]])  # at the eye (w=0)
+    for faces in ([(0, 1, 2)], [(3, 4, 5)]):
+        def loss(verts, faces=faces):
+            mesh = dl.Mesh(vertices=verts, faces=np.asarray(faces))
+            sc = dl.Scene(objects=[dl.Object(mesh, material=MAT, shading="phong")],
+                          lights=[LIGHT], camera=cam, width=12, height=12,
+                          raster=dl.RasterSettings(mode="soft", sigma=1.0, gamma=1e-2))
+            img = dl.render(sc)
+            return jnp.sum(img), img
+        (val, img), g = jax.value_and_grad(loss, has_aux=True)(v)
+        assert float(jnp.max(img[..., 3])) == 0.0
+        assert np.isfinite(val) and np.all(np.isfinite(np.asarray(g)))
+
+
+def test_triangle_through_the_near_plane_is_clipped_per_fragment():
+    # A floor from in front of the near plane (0 < w < near) to far away: the part closer than
+    # near is cut, exactly as GL clips it (compared with the eye-space depth of each sample).
+    near = 0.5
+    cam = dl.Camera.look_at((0.0, -1.0, 0.3), (0.0, 2.0, 0.0), (0.0, 0.0, 1.0), fovy=90.0,
+                            near=near, far=20.0)
+    mesh = dl.plane(8.0, 4)
+    scene = dl.Scene(objects=[dl.Object(mesh, material=MAT, transform=dl.translate((0, 3, 0)))],
+                     lights=[LIGHT], camera=cam, width=24, height=24,
+                     raster=dl.RasterSettings(mode="hard"))
+    fr = dl.rasterize(scene)
+    cov = np.asarray(fr.coverage)
+    assert 0 < cov.mean() < 1
+    # every covered sample's eye depth is >= near
+    verts = np.asarray(mesh.vertices) + [0, 3, 0]
+    eye = verts @ np.asarray(cam.view)[:3, :3].T + np.asarray(cam.view)[:3, 3]
+    f = np.asarray(mesh.faces)[np.asarray(fr.face[..., 0])]
+    p = np.einsum("hwk,hwkc->hwc", np.asarray(fr.bary[..., 0, :]), eye[f])
+    assert np.all(-p[..., 2][cov > 0] >= near * (1 - 1e-9))
+    assert np.isfinite(np.asarray(dl.render(scene))).all()
+
+
+# --- soft mode --------------------------------------------------------------------------------
+
+def _torus_scene(mode, sigma=1.0, gamma=1e-2, size=32, samples=1, shading="gouraud", K=8):
+    cam = dl.Camera.look_at((0.0, -3.0, 2.5), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    return dl.Scene(objects=[dl.Object(dl.torus(1.0, 0.4, 16, 8), material=MAT,
+                                       shading=shading)],
+                    lights=[LIGHT], camera=cam, width=size, height=size,
+                    background=(0.2, 0.3, 0.4, 0.0),
+                    raster=dl.RasterSettings(mode=mode, sigma=sigma, gamma=gamma,
+                                             samples=samples, candidates=K))
+
+
+def test_soft_weights_sum_to_one_and_coverage_in_unit_interval():
+    for sigma, gamma in [(1e-8, 1e-8), (1.0, 1e-2), (1e2, 1.0)]:
+        fr = dl.rasterize(_torus_scene("soft", sigma, gamma))
+        total = np.asarray(fr.weight.sum(-1) + fr.background)
+        np.testing.assert_allclose(total, 1.0, atol=1e-12)
+        cov = np.asarray(fr.coverage)
+        assert cov.min() >= 0.0 and cov.max() <= 1.0
+        assert np.all(np.asarray(fr.weight) >= 0.0)
+        assert np.all(np.asarray(fr.weight)[np.asarray(fr.face) < 0] == 0.0)
+
+
+def test_soft_tends_to_hard_as_sigma_and_gamma_vanish():
+    hard = np.asarray(dl.render(_torus_scene("hard")))
+    errs = []
+    for s in (1e-1, 1e-3, 1e-6):
+        soft = np.asarray(dl.render(_torus_scene("soft", sigma=s, gamma=s)))
+        errs.append(np.abs(soft - hard).mean())
+    assert errs[0] > errs[1] > errs[2]
+    assert errs[2] < 1e-4
+    soft = np.asarray(dl.render(_torus_scene("soft", sigma=1e-8, gamma=1e-8)))
+    close = np.all(np.abs(soft - hard) < 1e-6, axis=-1)
+    assert close.mean() > 0.99
+
+
+def test_supersampling_is_the_box_filter_of_the_finer_raster():
+    a = np.asarray(dl.render(_torus_scene("hard", size=16, samples=2)))
+    fine = np.asarray(dl.render(_torus_scene("hard", size=32)))
+    np.testing.assert_allclose(a, fine.reshape(16, 2, 16, 2, 4).mean(axis=(1, 3)), atol=1e-12)
+
+
+def test_perspective_correct_interpolation():
+    # The interpolated eye-space point of each covered sample projects back onto that sample's
+    # centre (screen-linear barycentrics would not, on this strongly slanted plane).
+    cam = dl.Camera.look_at((0.0, -4.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), fovy=60.0)
+    mesh = dl.plane(4.0, 1)
+    scene = dl.Scene(objects=[dl.Object(mesh, material=MAT)], lights=[LIGHT], camera=cam,
+                     width=20, height=20, raster=dl.RasterSettings(mode="hard"))
+    fr = dl.rasterize(scene)
+    cov = np.asarray(fr.coverage) > 0
+    eye = np.asarray(mesh.vertices) @ np.asarray(cam.view)[:3, :3].T + np.asarray(cam.view)[:3, 3]
+    f = np.asarray(mesh.faces)[np.asarray(fr.face[..., 0])]
+    p = np.einsum("hwc,hwcd->hwd", np.asarray(fr.bary[..., 0, :]), eye[f])
+    clip = np.concatenate([p, np.ones_like(p[..., :1])], -1) @ np.asarray(cam.projection).T
+    x = (clip[..., 0] / clip[..., 3] + 1) * 10
+    y = (clip[..., 1] / clip[..., 3] + 1) * 10
+    cols, rows = np.meshgrid(np.arange(20) + 0.5, 20 - np.arange(20) - 0.5)
+    assert cov.mean() > 0.2
+    np.testing.assert_allclose(x[cov], cols[cov], atol=1e-9)
+    np.testing.assert_allclose(y[cov], rows[cov], atol=1e-9)
+
+
+# --- caching and tracing ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+def test_reshading_cached_fragments_equals_render_and_does_not_retrace(mode):
+    scene = _torus_scene(mode, shading="phong")
+    frags = dl.rasterize(scene)
+    np.testing.assert_array_equal(np.asarray(dl.shade_fragments(scene, frags)),
+                                  np.asarray(dl.render(scene)))
+    r0, s0 = dl.trace_count("rasterize"), dl.trace_count("shade_fragments")
+    new = eqx.tree_at(lambda s: s.objects[0].material,
+                      scene, dl.Material(diffuse=(0.1, 0.9, 0.2, 1.0),
+                                         specular=(0.9, 0.1, 0.1, 1.0), shininess=60.0))
+    img = dl.shade_fragments(new, frags)
+    again = dl.render(new)
+    assert dl.trace_count("rasterize") == r0 and dl.trace_count("shade_fragments") == s0
+    np.testing.assert_array_equal(np.asarray(img), np.asarray(again))
+    assert not np.allclose(np.asarray(img), np.asarray(dl.render(scene)))
+
+
+def test_shade_fragments_rejects_fragments_of_another_size():
+    frags = dl.rasterize(_torus_scene("hard", size=16))
+    with pytest.raises(ValueError, match="rasterize this scene"):
+        dl.shade_fragments(_torus_scene("hard", size=32), frags)
+
+
+def test_scene_effects_free_paths():
+    scene = _torus_scene("hard")
+    off = dl.scene_effects(scene)[0]
+    assert not off.emission
+    on = dl.scene_effects(scene, free=["objects[0].material.emission"])[0]
+    assert on.emission
+    with pytest.raises(ValueError, match="not a parameter path"):
+        dl.scene_effects(scene, free=["material_diffuse"])
+    with pytest.raises(ValueError, match="1 lights"):
+        dl.scene_effects(scene, free=["lights[3].position"])
