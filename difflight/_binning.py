@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._params import concrete_value
-from ._window import AREA_EPS, W_EPS, clip_vertices, face_setup
+from ._window import AREA_EPS, W_EPS, clip_vertices, face_setup, geometry
 
 __all__ = ["RasterPlan", "raster_plan", "margin", "tile_ranges", "bin_faces"]
 
@@ -171,26 +171,64 @@ def _phases(counts: np.ndarray, M: int, n_tiles: int, tile_pixels: int
     return tuple(tuple(p) for p in ph)
 
 
+_PLAN_CACHE: dict = {}
+_PLAN_CACHE_SIZE = 64
+
+
+def _structure_key(scene):
+    leaves, treedef = jax.tree_util.tree_flatten(scene)
+    return treedef, tuple((getattr(x, "shape", None), str(getattr(x, "dtype", type(x))))
+                          for x in leaves)
+
+
+def _work(plan: RasterPlan, tile_pixels: int) -> int:
+    return sum(n * (hi - lo) for lo, hi, n in plan.phases) * tile_pixels
+
+
+def _sufficient(plan: RasterPlan, total: int, counts: np.ndarray) -> bool:
+    """True when `plan` can bin geometry with these pair and per-tile face counts."""
+    most = int(counts.max(initial=0))
+    if not plan.exact or total > plan.pairs or most > plan.faces_per_tile:
+        return False
+    if most > plan.phases[-1][1]:
+        return False
+    return all(int(np.sum(counts > lo)) <= n for lo, _, n in plan.phases)
+
+
 def raster_plan(scene) -> RasterPlan:
     """The static binning sizes for `scene` (computed with NumPy, nothing is compiled).
 
     From concrete geometry (also under `jax.grad` outside `jit`): the (conservative) number of
     (tile, face) pairs and largest tile's face count, rounded up to powers of two, and the
-    scan phases. Inside a user's `jit` (traced geometry): `RasterSettings.faces_per_tile` /
-    `tile_pairs` if set, else at most 256 faces per tile and 4 tiles per face, all tiles in one
-    phase; exceeding them raises at run time. To be exact inside `jit`, take
-    `difflight.raster_plan(scene)` outside it and set those two fields (with headroom).
+    scan phases. The last plan of each scene structure is kept and reused while it suffices
+    and costs at most 4x the work of a fresh one, so moving geometry (a fit of vertices or
+    camera) rarely recompiles. Inside a user's `jit` (traced geometry):
+    `RasterSettings.faces_per_tile` / `tile_pairs` if set, else at most 256 faces per tile and
+    4 tiles per face, all tiles in one phase; exceeding them raises at run time. To be exact
+    inside `jit`, take `difflight.raster_plan(scene)` outside it and set those two fields
+    (with headroom).
     """
+    scene = geometry(scene)
     r = scene.raster
-    n_faces = sum(o.mesh.faces.shape[0] for o in scene.objects)
+    n_faces = sum(o.faces.shape[0] for o in scene.objects)
     n_tiles = -(-scene.width * r.samples // r.tile) * -(-scene.height * r.samples // r.tile)
+    tile_pixels = r.tile * r.tile
     ns = _numpy_scene(scene)
     if ns is not None:
-        dtype = jnp.result_type(*[o.mesh.vertices for o in scene.objects])
+        dtype = jnp.result_type(*[o.vertices for o in scene.objects])
         total, per_tile = _plan_counts(ns, dtype)
         fpt = _pow2(int(per_tile.max(initial=0)))
-        return RasterPlan(faces_per_tile=fpt, pairs=_pow2(total), exact=True,
-                          phases=_phases(per_tile, fpt, n_tiles, r.tile * r.tile))
+        fresh = RasterPlan(faces_per_tile=fpt, pairs=_pow2(total), exact=True,
+                           phases=_phases(per_tile, fpt, n_tiles, tile_pixels))
+        key = _structure_key(scene)
+        old = _PLAN_CACHE.get(key)
+        if old is not None and _sufficient(old, total, per_tile) and (
+                _work(old, tile_pixels) <= max(4 * _work(fresh, tile_pixels), _SMALL_SCAN)):
+            return old
+        if len(_PLAN_CACHE) >= _PLAN_CACHE_SIZE:
+            _PLAN_CACHE.pop(next(iter(_PLAN_CACHE)))
+        _PLAN_CACHE[key] = fresh
+        return fresh
     fpt = r.faces_per_tile or min(_pow2(n_faces), _FALLBACK_FACES_PER_TILE)
     pairs = r.tile_pairs or _pow2(_FALLBACK_PAIRS_PER_FACE * n_faces + n_tiles)
     return RasterPlan(faces_per_tile=int(fpt), pairs=int(pairs), exact=False,
@@ -208,19 +246,23 @@ def bin_faces(scene, fs, m, plan: RasterPlan):
     ends = jnp.cumsum(n)
     total = ends[-1]
     starts = ends - n
-    p = jnp.arange(plan.pairs, dtype=ends.dtype)
-    f = jnp.minimum(jnp.searchsorted(ends, p, side="right"), n.shape[0] - 1).astype(jnp.int32)
+    P = plan.pairs
+    # face of pair slot p: #{faces whose pairs end at or before p} (a histogram + cumsum
+    # instead of searchsorted: the same result, much less to compile)
+    hist = jnp.zeros(P + 1, jnp.int32).at[jnp.minimum(ends, P)].add(1)
+    f = jnp.minimum(jnp.cumsum(hist)[:P], n.shape[0] - 1).astype(jnp.int32)
+    p = jnp.arange(P, dtype=ends.dtype)
     local = p - starts[f]
     nxf = jnp.maximum(nx[f], 1)
     tile = (ty0[f] + local // nxf) * ntx + (tx0[f] + local % nxf)
     n_tiles = ntx * nty
     key = jnp.where(p < total, tile, n_tiles).astype(jnp.int32)
-    key_sorted, f_sorted = jax.lax.sort((key, f), num_keys=1, is_stable=True)
-    t = jnp.arange(n_tiles, dtype=jnp.int32)
-    lo = jnp.searchsorted(key_sorted, t, side="left")
-    hi = jnp.searchsorted(key_sorted, t, side="right")
+    _, f_sorted = jax.lax.sort((key, f), num_keys=1, is_stable=True)
+    count = jnp.zeros(n_tiles + 1, jnp.int32).at[key].add(1)[:n_tiles]
+    lo = jnp.cumsum(count) - count
     M = plan.faces_per_tile
     idx = lo[:, None] + jnp.arange(M)[None, :]
-    tile_faces = jnp.where(idx < hi[:, None], f_sorted[jnp.minimum(idx, plan.pairs - 1)], -1)
-    overflow = (total > plan.pairs) | jnp.any(hi - lo > M)
-    return tile_faces, (hi - lo).astype(jnp.int32), overflow, (ntx, nty)
+    tile_faces = jnp.where(jnp.arange(M)[None, :] < count[:, None],
+                           f_sorted[jnp.minimum(idx, P - 1)], -1)
+    overflow = (total > P) | jnp.any(count > M)
+    return tile_faces, count, overflow, (ntx, nty)

@@ -31,10 +31,10 @@ class HelpFormatter(argparse.HelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str:
         h = action.help or ""
-        if ("%(default)" in h or "(default" in h or "(required)" in h
+        if ("%(default)" in h or "(default" in h or "(required" in h
                 or action.default is argparse.SUPPRESS):
             return h
-        if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+        if action.option_strings:
             d = action.default
             shown = "none" if d is None or d == [] else ("off" if d is False else
                                                           "on" if d is True else "%(default)s")

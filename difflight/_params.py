@@ -41,11 +41,18 @@ def concrete_value(x):
 
 
 def _as_float(x) -> Array:
+    """`x` as a floating JAX array with a *strong* dtype.
+
+    Python numbers would give weakly typed arrays, and a scene whose leaves change from weak to
+    strong types (e.g. after a fit) would recompile every program for nothing.
+    """
     if isinstance(x, jax.core.Tracer):
         return x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(jnp.result_type(float))
     a = jnp.asarray(x)
     if not jnp.issubdtype(a.dtype, jnp.floating):
         a = a.astype(jnp.result_type(float))
+    elif a.weak_type:
+        a = jnp.asarray(a, dtype=a.dtype)
     return a
 
 

@@ -48,11 +48,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from ._binning import RasterPlan, bin_faces, margin, raster_plan
+from ._binning import RasterPlan, _structure_key, bin_faces, margin, raster_plan
 from ._candidates import edge_table, n_candidates, tile_candidates
+from ._compact import capacity, scatter, select
 from ._numerics import safe_divide
 from ._tracing import count_trace
-from ._window import clip_vertices, face_setup, signed_area2
+from ._window import clip_vertices, face_setup, geometry, signed_area2
 
 __all__ = ["Fragments", "rasterize", "raster_plan", "RasterPlan", "n_candidates",
            "BACKGROUND_DEPTH", "visibility"]
@@ -106,25 +107,20 @@ def _segment_dist2(X, Y, ax, ay, bx, by):
     return ex * ex + ey * ey
 
 
-def _pixel_quantities(scene, fs, face):
-    """bary, weight, background, coverage, front_facing for the candidates `face` (HS, WS, K).
+def _slot_quantities(scene, fs, f, X, Y):
+    """Per candidate slot (flat (n,) arrays): screen and perspective-correct barycentrics,
+    window depth, the soft logits, and the facing, from the faces `f` at sample centres X, Y.
 
-    The per-face corner data are packed into one (F, 13) table and gathered once per candidate
+    The per-face corner data are packed into one (F, 13) table and gathered once per slot
     (one row gather is several times faster on XLA:CPU than 13 gathers of (F,) arrays).
     """
     r = scene.raster
     S = r.samples
-    HS, WS = scene.height * S, scene.width * S
-    has = face >= 0
-    f = jnp.where(has, face, 0)
     table = jnp.stack([*fs["x"], *fs["y"], *fs["z"], *fs["w"],
                        fs["front"].astype(fs["x"][0].dtype)], axis=-1)
-    g = table[f]                                          # (HS, WS, K, 13)
-    x, y, z, w = ([g[..., 3 * j + i] for i in range(3)] for j in range(4))
-    front = has & (g[..., 12] > 0)
-    dtype = table.dtype
-    X = (jnp.arange(WS, dtype=dtype) + 0.5)[None, :, None]
-    Y = (HS - jnp.arange(HS, dtype=dtype) - 0.5)[:, None, None]
+    g = table[f]                                          # (n, 13)
+    x, y, z, w = ([g[:, 3 * j + i] for i in range(3)] for j in range(4))
+    front = g[:, 12] > 0
     area = signed_area2(x[0], y[0], x[1], y[1], x[2], y[2])
     lam = []
     for i in range(3):
@@ -140,29 +136,58 @@ def _pixel_quantities(scene, fs, face):
         lam_used = lam
     pw = [safe_divide(lam_used[i], w[i]) for i in range(3)]
     pt = pw[0] + pw[1] + pw[2]
-    bary = jnp.stack([jnp.where(has, safe_divide(p, pt, 1.0 / 3.0), 0.0) for p in pw], axis=-1)
-
+    bary = jnp.stack([safe_divide(p, pt, 1.0 / 3.0) for p in pw], axis=-1)
     if not soft:
-        first = has[..., 0].astype(dtype)
-        return bary, first[..., None], 1.0 - first, first, front
-
+        return bary, front, None, None
     zw = lam_used[0] * z[0] + lam_used[1] * z[1] + lam_used[2] * z[2]
     d2 = jnp.minimum(jnp.minimum(_segment_dist2(X, Y, x[1], y[1], x[2], y[2]),
                                  _segment_dist2(X, Y, x[2], y[2], x[0], y[0])),
                      _segment_dist2(X, Y, x[0], y[0], x[1], y[1]))
     inside = (lam[0] >= 0) & (lam[1] >= 0) & (lam[2] >= 0)
+    dtype = table.dtype
     sigma = jnp.asarray(r.sigma, dtype)
     gamma = jnp.asarray(r.gamma, dtype)
     # d in output pixels: d_out^2 = d_ss^2 / S^2
     arg = safe_divide(jnp.where(inside, d2, -d2), sigma * (S * S))
-    logit = jnp.where(has, jax.nn.log_sigmoid(arg) + safe_divide(1.0 - zw, gamma), -jnp.inf)
-    log_1md = jnp.where(has, jax.nn.log_sigmoid(-arg), 0.0)
+    logit = jax.nn.log_sigmoid(arg) + safe_divide(1.0 - zw, gamma)
+    return bary, front, logit, jax.nn.log_sigmoid(-arg)
+
+
+def _pixel_quantities(scene, fs, face, n_slots):
+    """bary, weight, background, coverage, front_facing for the candidates `face` (HS, WS, K).
+
+    Only the filled slots are computed (`n_slots` of them, see `_compact.py`); the softmax over
+    each sample's K candidates and the background runs on the dense (HS, WS, K) layout.
+    """
+    r = scene.raster
+    S = r.samples
+    HS, WS = scene.height * S, scene.width * S
+    K = face.shape[-1]
+    N0 = HS * WS * K
+    flat = face.reshape(-1)
+    idx, ok = select(flat, n_slots)
+    f = jnp.where(ok, flat[jnp.minimum(idx, N0 - 1)], 0)
+    dtype = fs["x"][0].dtype
+    pix = idx // K
+    X = (pix % WS).astype(dtype) + 0.5
+    Y = HS - (pix // WS).astype(dtype) - 0.5
+    bary, front, logit, log_1md = _slot_quantities(scene, fs, f, X, Y)
+    bary = scatter(jnp.where(ok[:, None], bary, 0.0), idx, N0).reshape(HS, WS, K, 3)
+    front = scatter(ok & front, idx, N0, False).reshape(HS, WS, K)
+    has = face >= 0
+    if r.mode == "hard":
+        first = has[..., 0].astype(dtype)
+        return bary, first[..., None], 1.0 - first, first, front
+    logit = scatter(jnp.where(ok, logit, 0.0), idx, N0).reshape(HS, WS, K)
+    log_1md = scatter(jnp.where(ok, log_1md, 0.0), idx, N0).reshape(HS, WS, K)
+    gamma = jnp.asarray(r.gamma, dtype)
     bg = safe_divide(jnp.asarray(BACKGROUND_DEPTH, dtype), gamma)
-    mx = jax.lax.stop_gradient(jnp.maximum(jnp.max(logit, axis=-1), bg))[..., None]
+    masked = jnp.where(has, logit, -jnp.inf)
+    mx = jax.lax.stop_gradient(jnp.maximum(jnp.max(masked, axis=-1), bg))[..., None]
     ex = jnp.where(has, jnp.exp(jnp.where(has, logit - mx, 0.0)), 0.0)
     ex_bg = jnp.exp(bg - mx[..., 0])
     den = jnp.sum(ex, axis=-1) + ex_bg
-    coverage = -jnp.expm1(jnp.sum(log_1md, axis=-1))
+    coverage = -jnp.expm1(jnp.sum(jnp.where(has, log_1md, 0.0), axis=-1))
     return bary, ex / den[..., None], ex_bg / den, coverage, front
 
 
@@ -190,11 +215,11 @@ def visibility(scene, plan: RasterPlan) -> Int[Array, "HS WS K"]:
 
 
 @eqx.filter_jit
-def _interpolate(scene, face) -> Fragments:
+def _interpolate(scene, face, n_slots) -> Fragments:
     count_trace("interpolate")
     clip, faces, offsets = clip_vertices(scene)
     fs = face_setup(scene, clip, faces)
-    bary, weight, background, coverage, front = _pixel_quantities(scene, fs, face)
+    bary, weight, background, coverage, front = _pixel_quantities(scene, fs, face, n_slots)
     return Fragments(face=face, bary=bary, weight=weight, background=background,
                      coverage=coverage, front_facing=front, face_offsets=offsets,
                      samples=scene.raster.samples)
@@ -218,5 +243,7 @@ def rasterize(scene) -> Fragments:
 
     **Returns:** `Fragments` at the supersampled resolution, row 0 at the top.
     """
-    face = visibility(_stopped(scene), raster_plan(scene))
-    return _interpolate(scene, face)
+    geo = geometry(scene)
+    face = visibility(_stopped(geo), raster_plan(geo))
+    n_slots = capacity(face, ("interpolate", _structure_key(geo)))
+    return _interpolate(geo, face, n_slots)

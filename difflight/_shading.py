@@ -29,6 +29,7 @@ from ._camera import transform_lights
 from ._effects import ShadeEffects
 from ._lighting import shade
 from ._normals import face_normals, vertex_normals
+from ._compact import select
 from ._raster import Fragments
 
 __all__ = ["eye_geometry", "shade_object", "composite"]
@@ -56,18 +57,17 @@ def _lit(effects, pos, nrm, obj, lights, light_model, front: bool):
                  back_material=obj.back_material, front_facing=ff)
 
 
-def shade_object(scene, obj, index: int, fragments: Fragments, effects: ShadeEffects,
-                 lights) -> tuple[Float[Array, "HS WS K 4"], Array]:
-    """RGBA of every candidate of `fragments` that lies on object `index` (others arbitrary).
+def shade_object(scene, obj, effects: ShadeEffects, lights, lf, bary, ff
+                 ) -> Float[Array, "n 4"]:
+    """RGBA of candidate slots that lie on `obj`: local face `lf` (n,), perspective-correct
+    barycentrics `bary` (n, 3) and facing `ff` (n,) (slots of other objects: arbitrary).
 
     Per-face data (colours or corner positions and normals) are packed into one table of
-    shape (F, C) and gathered once per fragment (a row gather is the fast one on XLA:CPU).
+    shape (F, C) and gathered once per slot (a row gather is the fast one on XLA:CPU).
     """
-    mask, lf = fragments.object_of(index)
     faces = obj.mesh.faces
     lm = scene.light_model
     two = effects.two_side
-    ff = fragments.front_facing
     pos, nrm, nmat = eye_geometry(scene, obj)
     n_faces = faces.shape[0]
     if obj.shading == "flat":
@@ -80,47 +80,67 @@ def shade_object(scene, obj, index: int, fragments: Fragments, effects: ShadeEff
         cols = [_lit(effects, p_face, n_face, obj, lights, lm, True)]
         if two:
             cols.append(_lit(effects, p_face, n_face, obj, lights, lm, False))
-        g = jnp.concatenate(cols, axis=-1)[lf]                     # (HS, WS, K, 4 or 8)
+        g = jnp.concatenate(cols, axis=-1)[lf]                     # (n, 4 or 8)
         if two:
-            return jnp.where(ff[..., None], g[..., :4], g[..., 4:]), mask
-        return g, mask
-    b = [fragments.bary[..., i:i + 1] for i in range(3)]
+            return jnp.where(ff[:, None], g[:, :4], g[:, 4:])
+        return g
+    b = [bary[:, i:i + 1] for i in range(3)]
     if obj.shading == "gouraud":
         cols = [_lit(effects, pos, nrm, obj, lights, lm, True)[faces].reshape(n_faces, 12)]
         if two:
             cols.append(_lit(effects, pos, nrm, obj, lights, lm, False)[faces]
                         .reshape(n_faces, 12))
-        g = jnp.concatenate(cols, axis=-1)[lf]                     # (HS, WS, K, 12 or 24)
-        col = b[0] * g[..., 0:4] + b[1] * g[..., 4:8] + b[2] * g[..., 8:12]
+        g = jnp.concatenate(cols, axis=-1)[lf]                     # (n, 12 or 24)
+        col = b[0] * g[:, 0:4] + b[1] * g[:, 4:8] + b[2] * g[:, 8:12]
         if two:
-            back = b[0] * g[..., 12:16] + b[1] * g[..., 16:20] + b[2] * g[..., 20:24]
-            col = jnp.where(ff[..., None], col, back)
-        return col, mask
+            back = b[0] * g[:, 12:16] + b[1] * g[:, 16:20] + b[2] * g[:, 20:24]
+            col = jnp.where(ff[:, None], col, back)
+        return col
     # phong
     tab = jnp.concatenate([pos[faces].reshape(n_faces, 9), nrm[faces].reshape(n_faces, 9)],
                           axis=-1)
-    g = tab[lf]                                                    # (HS, WS, K, 18)
-    p = b[0] * g[..., 0:3] + b[1] * g[..., 3:6] + b[2] * g[..., 6:9]
-    n = b[0] * g[..., 9:12] + b[1] * g[..., 12:15] + b[2] * g[..., 15:18]
-    col = shade(effects, p, n, obj.material, lights, lm, back_material=obj.back_material,
-                front_facing=ff)
-    return col, mask
+    g = tab[lf]                                                    # (n, 18)
+    p = b[0] * g[:, 0:3] + b[1] * g[:, 3:6] + b[2] * g[:, 6:9]
+    n = b[0] * g[:, 9:12] + b[1] * g[:, 12:15] + b[2] * g[:, 15:18]
+    return shade(effects, p, n, obj.material, lights, lm, back_material=obj.back_material,
+                 front_facing=ff)
 
 
-def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...]) -> Array:
-    """The (H, W, 4) image: weighted colours over the background, box-filtered, row 0 on top."""
+def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
+              n_slots: int | None = None) -> Array:
+    """The (H, W, 4) image: weighted colours over the background, box-filtered, row 0 on top.
+
+    Only the filled candidate slots are shaded (`n_slots` of them; None: all, see
+    `_compact.py`); their weighted colours are summed into their samples with a scatter-add.
+    """
     lights = transform_lights(scene.lights, scene.camera.view, scene.light_space)
     dtype = fragments.bary.dtype
-    rgb = jnp.zeros(fragments.face.shape + (3,), dtype)
+    HS, WS, K = fragments.face.shape
+    N0 = HS * WS * K
+    face = fragments.face.reshape(-1)
+    idx, ok = select(face, n_slots)
+    safe = jnp.minimum(idx, N0 - 1)
+    f = face[safe]
+    bary = fragments.bary.reshape(-1, 3)[safe]
+    ff = fragments.front_facing.reshape(-1)[safe]
+    w = jnp.where(ok, fragments.weight.reshape(-1)[safe], 0.0)
+    rgb = jnp.zeros(idx.shape + (3,), dtype)
+    offs = fragments.face_offsets
     for i, (obj, eff) in enumerate(zip(scene.objects, effects, strict=True)):
-        col, mask = shade_object(scene, obj, i, fragments, eff, lights)
-        rgb = rgb + jnp.where(mask[..., None], col[..., :3].astype(dtype), 0.0)
+        mask = ok & (f >= offs[i]) & (f < offs[i + 1])
+        lf = jnp.where(mask, f - offs[i], 0)
+        col = shade_object(scene, obj, eff, lights, lf, bary, ff)
+        rgb = rgb + jnp.where(mask[:, None], col[:, :3].astype(dtype), 0.0)
+    contrib = w[:, None] * rgb
+    if n_slots is None:
+        out = jnp.sum(contrib.reshape(HS, WS, K, 3), axis=2)
+    else:
+        out = jnp.zeros((HS * WS, 3), dtype).at[idx // K].add(contrib, mode="drop")
+        out = out.reshape(HS, WS, 3)
     bg = jnp.asarray(scene.background, dtype)
-    out = (jnp.sum(fragments.weight[..., None] * rgb, axis=-2)
-           + fragments.background[..., None] * bg[:3])
+    out = out + fragments.background[..., None] * bg[:3]
     img = jnp.concatenate([out, fragments.coverage[..., None]], axis=-1)
     S = fragments.samples
     if S > 1:
-        HS, WS = img.shape[:2]
         img = img.reshape(HS // S, S, WS // S, S, 4).mean(axis=(1, 3))
     return img

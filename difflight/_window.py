@@ -14,12 +14,42 @@ Written once for both array modules: `xp = jax.numpy` inside the compiled raster
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
 
-__all__ = ["W_EPS", "AREA_EPS", "clip_vertices", "face_setup", "signed_area2"]
+__all__ = ["W_EPS", "AREA_EPS", "Geometry", "GeoObject", "geometry", "clip_vertices",
+           "face_setup", "signed_area2"]
 
 W_EPS = 1e-6      # vertices with clip w <= W_EPS are at or behind the eye: their faces drop
 AREA_EPS = 1e-12  # |A| (supersampled pixels^2) at or below this: degenerate or edge-on
+
+
+class GeoObject(eqx.Module):
+    """The part of an `Object` that rasterisation sees: vertices, faces, model matrix."""
+
+    vertices: Float[Array, "V 3"]
+    faces: Int[Array, "F 3"]
+    transform: Float[Array, "4 4"]
+
+
+class Geometry(eqx.Module):
+    """The part of a `Scene` that rasterisation depends on (no materials, lights, shading), so
+    a change of those never recompiles or reruns visibility."""
+
+    objects: tuple[GeoObject, ...]
+    camera: object
+    raster: object
+    width: int = eqx.field(static=True)
+    height: int = eqx.field(static=True)
+
+
+def geometry(scene) -> Geometry:
+    """The `Geometry` of a `Scene` (or a `Geometry` unchanged)."""
+    if isinstance(scene, Geometry):
+        return scene
+    objs = tuple(GeoObject(o.mesh.vertices, o.mesh.faces, o.transform) for o in scene.objects)
+    return Geometry(objs, scene.camera, scene.raster, scene.width, scene.height)
 
 
 def clip_vertices(scene, xp=jnp):
@@ -30,13 +60,13 @@ def clip_vertices(scene, xp=jnp):
     vbase = 0
     for obj in scene.objects:
         m = cam.projection @ cam.view @ obj.transform
-        v = obj.mesh.vertices
+        v = obj.vertices
         xyz = v @ m[:3, :3].T + m[:3, 3]
         w = v @ m[3, :3] + m[3, 3]
         clips.append(xp.concatenate([xyz, w[:, None]], axis=-1))
-        faces.append(obj.mesh.faces + vbase)
+        faces.append(obj.faces + vbase)
         vbase += v.shape[0]
-        offsets.append(offsets[-1] + obj.mesh.faces.shape[0])
+        offsets.append(offsets[-1] + obj.faces.shape[0])
     dtype = xp.result_type(*clips)
     clip = xp.concatenate([c.astype(dtype) for c in clips], axis=0)
     return clip, xp.concatenate(faces, axis=0), tuple(offsets)

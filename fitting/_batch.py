@@ -6,7 +6,10 @@ compiled for the whole batch: `jax.vmap` of the single fit (solver loop included
 item idles until the last one stops). With several local devices the batch axis is sharded
 over all of them with `jax.sharding.NamedSharding(Mesh(devices, ("batch",)), P("batch"))`
 (the batch padded to a multiple of the device count); shared inputs (cached fragments, the
-common scene) are replicated. The same code runs on one CPU, many GPUs, or
+common scene) are replicated. The program is `shard_map`-ped over the batch axis, so each
+device runs its own solver loop on its slice and stops when its items are done: no
+collective is needed inside the loop (under automatic SPMD partitioning the data-dependent
+loop predicate deadlocked on forced host devices). The same code runs on one CPU, many GPUs, or
 `XLA_FLAGS=--xla_force_host_platform_device_count=N`.
 """
 
@@ -80,24 +83,33 @@ class BatchFitResult:
                 f"{self.compile_time:.3f} s, solve {self.solve_time:.3f} s")
 
 
+def _spread(f, mesh):
+    """`f(shared, batched)` run per device on its slice of the batch (`shard_map`): each device
+    loops until its own items are done, with no collective inside the solver loop."""
+    if mesh is None:
+        return f
+    return jax.shard_map(f, mesh=mesh, in_specs=(P(), P("batch")), out_specs=P("batch"),
+                         check_vma=False)
+
+
 def _batch_solve_program(tree):
     count_trace("fit_batch")
-    st, cfg, solver, shared, batched = tree
+    st, cfg, solver, shared, batched, mesh = tree
 
-    def one(b):
-        return solve_core(st, cfg, solver, {**shared, **b["data"]}, b["z0"])
+    def local(sh, bt):
+        return jax.vmap(lambda b: solve_core(st, cfg, solver, {**sh, **b["data"]}, b["z0"]))(bt)
 
-    return jax.vmap(one)(batched)
+    return _spread(local, mesh)(shared, batched)
 
 
 def _batch_warm_program(tree):
     count_trace("fit_batch_warm_start")
-    st, grid, shared, batched = tree
+    st, grid, shared, batched, mesh = tree
 
-    def one(b):
-        return warm_core(st, grid, {**shared, **b["data"]}, b["z0"])[0]
+    def local(sh, bt):
+        return jax.vmap(lambda b: warm_core(st, grid, {**sh, **b["data"]}, b["z0"])[0])(bt)
 
-    return jax.vmap(one)(batched)
+    return _spread(local, mesh)(shared, batched)
 
 
 def _stack(trees):
@@ -165,7 +177,7 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
 
     devices = list(jax.local_devices() if devices is None else devices)
     n_dev = len(devices)
-    sharding = None
+    sharding = mesh = None
     if n_dev > 1:
         pad = (-B) % n_dev
         if pad:
@@ -178,7 +190,7 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
 
     compile_time = warm_time = 0.0
     if warm_start:
-        tree = (st, warm_start is True or warm_start == "grid", shared, batched)
+        tree = (st, warm_start is True or warm_start == "grid", shared, batched, mesh)
         exe, c = compiled("fit_batch_warm_start", _batch_warm_program, tree)
         compile_time += c
         t0 = time.perf_counter()
@@ -190,7 +202,7 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
     shared = dict(shared, max_steps=jnp.asarray(max_steps, jnp.int32))
     if sharding is not None:
         shared = _place(shared, NamedSharding(sharding.mesh, P()))
-    tree = (st, cfg, opt, shared, batched)
+    tree = (st, cfg, opt, shared, batched, mesh)
     exe, c = compiled("fit_batch", _batch_solve_program, tree)
     compile_time += c
     t0 = time.perf_counter()

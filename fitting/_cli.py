@@ -79,7 +79,8 @@ def build_parser() -> Parser:
     g = p.add_argument_group("what to fit")
     g.add_argument("--free", nargs="+", action="extend", metavar="PATH", default=None,
                    help="free parameter paths, e.g. material.diffuse lights[0].position "
-                        "objects[1].material.shininess lights[0].diffuse.rgb (default: "
+                        "objects[1].material.shininess lights[0].diffuse.rgb; give it after "
+                        "the scenes and targets (default: "
                         + " ".join(DEFAULT_FREE) + ")")
     g.add_argument("--solver", choices=SOLVERS, default="lm",
                    help="lm: Levenberg-Marquardt, gn: Gauss-Newton, dogleg, bfgs, adam "
@@ -120,8 +121,8 @@ def build_parser() -> Parser:
     g.add_argument("--plot", metavar="CONVERGENCE.png", default=None,
                    help="a plot of the loss against the solver step")
     p.add_argument("--demo", nargs="?", const=DEMO_FOLDER, default=None, metavar="FOLDER",
-                   help="fit the bundled example and write every output into FOLDER "
-                        f"(default FOLDER: ./{DEMO_FOLDER}/) (default: off)")
+                   help="fit the bundled example and write every output into FOLDER, "
+                        f"./{DEMO_FOLDER}/ when not given (default: off)")
     p.add_argument("--quiet", action="store_true", help="no progress display on stderr")
     return p
 
@@ -373,6 +374,10 @@ def _run(args) -> int:
     wall = time.perf_counter() - t0
     code = EXIT_OK if result.success else EXIT_NOT_CONVERGED
 
+    if not all(np.all(np.isfinite(v)) for v in result.values.values()):
+        print(f"{PROG}: the fit ended with non-finite values ({result.result}: "
+              f"{result.message}); nothing written", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
     fitted_views = result.views if n > 1 else [result.scene]
     written, gains = [], []
     sf0 = job.files[0]

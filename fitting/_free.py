@@ -374,6 +374,24 @@ def parse_free(scene, free: Sequence[str] | str | None) -> tuple[FreeParam, ...]
 
 # --- values in and out of the scene ------------------------------------------------------------
 
+def _replace(flat, comps: tuple[int, ...], v):
+    """`flat` with entries `comps` replaced by `v`, without a scatter.
+
+    Small fields are rebuilt from static slices; large ones with a `where` over a static
+    gather (XLA's SPMD partitioner deadlocked on a batched scatter inside the solver loop).
+    """
+    size = flat.shape[0]
+    pos = {c: k for k, c in enumerate(comps)}
+    if size <= 64:
+        parts = [v[pos[i]] if i in pos else flat[i] for i in range(size)]
+        return jnp.stack(parts)
+    idx = np.zeros(size, np.int64)
+    mask = np.zeros(size, bool)
+    for c, k in pos.items():
+        idx[c], mask[c] = k, True
+    return jnp.where(mask, jnp.take(v, idx), flat)
+
+
 def set_values(scene, params: Sequence[FreeParam], values: Sequence) -> object:
     """`scene` with each param's components replaced by `values[i]` (a (n_comp,) array)."""
     leaves = []
@@ -381,12 +399,10 @@ def set_values(scene, params: Sequence[FreeParam], values: Sequence) -> object:
         old = get_value(scene, p.keys)
         flat = jnp.reshape(old, (-1,))
         v = jnp.asarray(v, flat.dtype)
-        if len(p.components) == flat.size:
-            order = np.asarray(p.components)
-            new = jnp.zeros_like(flat).at[order].set(v) if not np.all(
-                order == np.arange(flat.size)) else v
+        if tuple(p.components) == tuple(range(flat.shape[0])):
+            new = v
         else:
-            new = flat.at[np.asarray(p.components)].set(v)
+            new = _replace(flat, tuple(p.components), v)
         leaves.append(jnp.reshape(new, jnp.shape(old)))
     if not params:
         return scene

@@ -50,6 +50,7 @@ class FitProgress:
         self._t0 = time.perf_counter()
         self._status = None
         self._lock = threading.Lock()
+        self._printed = 0
         self.calls = 0
 
     def _line(self) -> str:
@@ -60,8 +61,8 @@ class FitProgress:
 
     def __enter__(self) -> FitProgress:
         self._t0 = time.perf_counter()
-        if self.live:
-            self._status = self.console.status(self._line(), spinner="dots")
+        if self.live:                          # re-rendered at each refresh: the clock runs
+            self._status = self.console.status(_Line(self), spinner="dots")
             self._status.start()
         else:
             self.console.print(self._line())
@@ -71,9 +72,8 @@ class FitProgress:
         with self._lock:
             self.calls += 1
             self.step, self.loss, self.elapsed = int(step), float(loss), float(elapsed)
-            if self._status is not None:
-                self._status.update(self._line())
-            elif self.step == 1 or time.perf_counter() - self._last_print >= self.min_interval:
+            if self._status is None and (
+                    self.step == 1 or time.perf_counter() - self._last_print >= self.min_interval):
                 self._last_print = time.perf_counter()
                 self.console.print(self._line())
                 self._printed = self.step
@@ -81,8 +81,18 @@ class FitProgress:
     def __exit__(self, *exc) -> None:
         if self._status is not None:
             self._status.stop()
-        if self.step and (self._status is not None or getattr(self, "_printed", 0) != self.step):
+        if self.step and (self._status is not None or self._printed != self.step):
             self.console.print(self._line())
+
+
+class _Line:
+    """The progress line as a rich renderable, recomputed each time it is drawn."""
+
+    def __init__(self, progress: FitProgress):
+        self.progress = progress
+
+    def __rich__(self) -> Text:
+        return Text(self.progress._line())
 
 
 def result_table(result) -> Table:
@@ -100,11 +110,14 @@ def result_table(result) -> Table:
 
 def print_result(result, console: Console | None = None, extra: list[str] | None = None) -> None:
     """The table, then the solver's result, RMS residual, steps and times, and warnings."""
-    c = console or Console(file=sys.stdout, highlight=False, width=120)
+    c = console or Console(file=sys.stdout, highlight=False,
+                           width=None if sys.stdout.isatty() else 120)
     c.print(result_table(result))
-    verdict = "converged" if result.success else "did NOT converge"
+    msg = result.message if result.message.startswith(result.result) else \
+        f"{result.result}: {result.message}"
+    verdict = "" if result.success else " (did NOT converge)"
     style = "green" if result.success else "bold red"
-    c.print(Text(f"result: {result.result} ({verdict}): {result.message}", style=style))
+    c.print(Text(f"result: {msg}{verdict}", style=style))
     c.print(f"solver: {result.solver}, {result.steps} steps; RMS residual "
             f"{fmt_number(result.rms)} over {result.n_residuals} residuals")
     c.print(f"time: compile {result.compile_time:.2f} s, solve {result.solve_time:.2f} s")

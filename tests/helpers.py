@@ -72,7 +72,7 @@ def check_grad(f, x, rtol: float = 1e-6, atol: float = 1e-8, h: float = 1e-6, *,
 
     Scalar `f`: `jax.grad` and `jax.jacfwd`; array `f`: `jax.jacrev` and `jax.jacfwd`.
     `columns` (indices into the flattened `x`) restricts the check to those inputs.
-    Returns the finite-difference Jacobian (over all of `x`).
+    Returns `(fd, ad)`: the finite-difference and the reverse-mode Jacobians (over all of `x`).
     """
     x = jnp.asarray(x, jnp.float64)
     fj = jax.jit(f)
@@ -91,7 +91,7 @@ def check_grad(f, x, rtol: float = 1e-6, atol: float = 1e-8, h: float = 1e-6, *,
     want = sel(fd)
     _assert_close("jax.grad" if out_shape == () else "jax.jacrev", sel(rev), want, rtol, atol, lab)
     _assert_close("jax.jacfwd", sel(fwd), want, rtol, atol, lab)
-    return fd
+    return fd, rev
 
 
 def _leaf_labels(tree):
@@ -112,6 +112,7 @@ def check_tree_grad(f, tree, rtol: float = 1e-6, atol: float = 1e-8, h: float = 
 
     `mask`, a pytree of the same structure with bool arrays (or None for all), selects the
     entries to check. A failure names the leaf paths (e.g. `[1][0].position[3]`) that disagree.
+    Returns the reverse-mode gradient as a pytree like `tree` (scalar `f`).
     """
     flat, unravel = ravel_pytree(tree)
     flat = jnp.asarray(flat, jnp.float64)
@@ -120,8 +121,9 @@ def check_tree_grad(f, tree, rtol: float = 1e-6, atol: float = 1e-8, h: float = 
     if mask is not None:
         m, _ = ravel_pytree(jax.tree_util.tree_map(lambda b: jnp.asarray(b, float), mask))
         columns = np.flatnonzero(np.asarray(m) > 0.5)
-    return check_grad(lambda v: f(unravel(v)), flat, rtol, atol, h, labels=labels,
-                      columns=columns)
+    _, ad = check_grad(lambda v: f(unravel(v)), flat, rtol, atol, h, labels=labels,
+                       columns=columns)
+    return unravel(ad) if np.ndim(ad) == 1 else ad
 
 
 def tree_allclose(a, b, rtol: float = 1e-7, atol: float = 0.0) -> bool:

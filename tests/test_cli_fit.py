@@ -15,6 +15,7 @@ from scene_cases import BAD_SCENES, START_MATERIAL, base_doc, make_bad, write_do
 
 import difflight as dl
 import fitting
+from difflight._image_io import srgb_to_linear
 from fitting._cli import DEFAULT_FREE as CLI_DEFAULT_FREE
 from fitting._cli import DEFAULTS, build_parser, main
 from fitting._demo import DEMO_SCENE, DEMO_TARGET, DEMO_TRUTH
@@ -123,6 +124,11 @@ def test_views_and_masks_are_read_as_documented(fit_dir, tmp_path, monkeypatch):
     job = Job(build_parser().parse_args(["a.json", "t.png", "--out", "f.json",
                                          "--no-alpha-mask"]))
     assert job.masks == [None]
+    raw = dl.load_image("t.png")
+    np.testing.assert_array_equal(job.targets[0], raw)       # 8 bit: q / 255, no gamma
+    job = Job(build_parser().parse_args(["a.json", "t.png", "--out", "f.json", "--srgb"]))
+    np.testing.assert_allclose(job.targets[0][..., :3], srgb_to_linear(raw[..., :3]))
+    np.testing.assert_array_equal(job.targets[0][..., 3], raw[..., 3])
     assert job.free == CLI_DEFAULT_FREE and len(job.params) == 4
 
 
@@ -378,3 +384,26 @@ def test_every_bad_scene_through_the_command(case, fit_dir, tmp_path):
     r = run(["fit-material", "bad.json", "target.png", "--out", "f.json"], cwd=tmp_path)
     assert_bad_input(r, "bad.json", words, *([key] if key else []))
     assert snapshot(tmp_path) == before
+
+
+def test_progress_in_a_log_and_on_a_terminal():
+    import io
+
+    from rich.console import Console
+
+    from fitting._progress import FitProgress
+
+    buf = io.StringIO()
+    with FitProgress(50, console=Console(file=buf, force_terminal=False, width=100),
+                     min_interval=3600) as p:
+        for k in range(1, 21):
+            p(k, 1.0 / k, 0.01 * k)
+    lines = buf.getvalue().splitlines()
+    assert lines[0].startswith("fit: compiling")
+    assert len(lines) == 3 and "step 1/50" in lines[1] and "loss 1 " in lines[1]
+    assert "step 20/50" in lines[2] and "loss 0.05" in lines[2] and "elapsed 0.20 s" in lines[2]
+    buf = io.StringIO()
+    with FitProgress(50, console=Console(file=buf, force_terminal=True, width=100)) as p:
+        for k in range(1, 4):
+            p(k, 1.0 / k, 0.01 * k)
+    assert p.live and p.calls == 3 and "step 3/50" in buf.getvalue()

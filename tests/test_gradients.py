@@ -126,9 +126,8 @@ def test_every_parameter_specialised(specular_model, local_viewer):
     tree = tree_of(lm, m, back, lights, p, n)
     check_unclamped(tree, effects, two_side, ff)
     f = objective(effects, two_side, ff, w)
-    fd = check_tree_grad(f, tree, RTOL, ATOL)
+    g = check_tree_grad(f, tree, RTOL, ATOL)
     # Every field really has an effect somewhere (the check is not vacuous) ...
-    g = jax.grad(f)(tree)
     for name in ("ambient", "diffuse", "specular", "emission", "shininess"):
         assert np.any(np.asarray(getattr(g["material"], name)) != 0), name
     for i, li in enumerate(g["lights"]):
@@ -144,7 +143,6 @@ def test_every_parameter_specialised(specular_model, local_viewer):
         # agree: the points are at least MARGIN from the edge).
         assert float(li.spot_cutoff) == 0.0
     assert np.any(np.asarray(g["light_model"].ambient) != 0)
-    assert np.all(np.isfinite(np.asarray(fd)))
 
 
 @pytest.mark.slow
@@ -155,8 +153,7 @@ def test_soft_spot_cutoff_gradient():
     effects = dataclasses.replace(dl.shade_effects(m, lights, lm), spot_softness=0.05)
     tree = tree_of(lm, m, back, lights, p, n)
     f = objective(effects, False, ff, w)
-    check_tree_grad(f, tree, RTOL, ATOL)
-    g = jax.grad(f)(tree)
+    g = check_tree_grad(f, tree, RTOL, ATOL)
     assert float(g["lights"][3].spot_cutoff) != 0.0
 
 

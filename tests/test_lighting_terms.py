@@ -267,9 +267,9 @@ def test_twenty_lights_sum():
 RNG = np.random.default_rng(1)
 SCENE_M = dl.Material(specular=(0.3, 0.3, 0.3, 1.0), shininess=10.0,
                       diffuse=(0.5, 0.4, 0.3, 1.0))
-SCENE_L = [dl.Light.spot((1.0, 1.0, 3.0), (-0.3, -0.3, -1.0), 45.0, 2.0, diffuse=WHITE,
-                         specular=WHITE, linear_attenuation=0.2),
-           dl.Light.directional((0.0, 1.0, 1.0), diffuse=(0.3, 0.3, 0.3, 1.0))]
+# (small on purpose: each new shape or dtype compiles the program again)
+SCENE_L = [dl.Light.point((1.0, 1.0, 3.0), diffuse=WHITE, specular=WHITE,
+                          linear_attenuation=0.2)]
 
 
 def scene_points(shape, dtype=np.float64):
@@ -323,8 +323,7 @@ def test_vmap_jit_grad_jacfwd():
     kd = jnp.array([0.4, 0.4, 0.4, 1.0])
     np.testing.assert_allclose(jax.grad(red)(kd), [0.4, 0, 0, 0], atol=1e-15)
     np.testing.assert_allclose(jax.jacfwd(red)(kd), [0.4, 0, 0, 0], atol=1e-15)
-    g = jax.grad(lambda m: dl.shade_points(p, n, m, SCENE_L).sum())(SCENE_M)
-    assert all(np.all(np.isfinite(x)) for x in jax.tree_util.tree_leaves(g))
+    # (every parameter's gradient is checked against finite differences in test_gradients.py)
 
 
 def test_no_retrace_on_new_numbers_retrace_on_new_structure():

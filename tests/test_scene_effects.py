@@ -284,6 +284,19 @@ def test_a_free_parameter_keeps_its_term(hard_fragments):
     assert float(jnp.min(g_on[:3])) > 0.1 and float(jnp.max(jnp.abs(g_off))) == 0.0
 
 
+@pytest.mark.parametrize("path", ["material.diffuse", "objects[1].material.shininess",
+                                  "lights[0].position", "light.diffuse", "light_model.ambient",
+                                  "background", "objects[0].transform", "camera.view",
+                                  "raster.sigma", "objects[1].mesh.vertices"])
+def test_visibility_fixed_agrees_with_the_fits_fast_path(path):
+    fitting = pytest.importorskip("fitting")
+    sc = base_scene()
+    fast = all(p.shading for p in fitting.parse_free(sc, [path]))
+    assert dl.visibility_fixed([path]) == fast
+    if not path.startswith("light."):  # fitting's alias of lights[0]; scene_effects wants that
+        assert dl.scene_structure(sc, [path]).visibility_fixed == fast
+
+
 def test_traced_values_use_the_general_form(hard_fragments):
     sc = random_scene(0)
     seen = []

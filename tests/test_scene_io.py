@@ -16,6 +16,7 @@ import difflight as dl
 from difflight._errors import UserError
 from difflight._json_io import dumps_json
 from difflight._scene_io import (
+    SCENE_KEYS,
     load_scene,
     load_views,
     read_scene_file,
@@ -303,3 +304,17 @@ def test_output_file_is_written_atomically(tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.json"]  # no temporary left
     save_scene(s, out)
     assert json.loads(out.read_text())["width"] == 32
+
+
+def test_the_readme_scene_example_loads_and_round_trips(tmp_path):
+    root = os.path.join(os.path.dirname(__file__), "..")
+    text = open(os.path.join(root, "README.md")).read()
+    assert "<!-- scene-example -->" in text, "the README's full scene example (<!-- scene-example -->) is gone"
+    block = text.split("<!-- scene-example -->", 1)[1].split("```json", 1)[1].split("```", 1)[0]
+    doc = json.loads(block)
+    assert set(doc) == set(SCENE_KEYS) - {"views"}          # every key of the format
+    path = write_doc(tmp_path / "example.json", doc)
+    s = load_scene(path)
+    assert s.light_space == ("world", "eye") and len(s.objects) == 2
+    save_scene(s, tmp_path / "again.json")
+    assert _same(load_scene(tmp_path / "again.json"), s)

@@ -1,0 +1,213 @@
+"""Time-to-accuracy of every solver on torus-256: parameter error against wall time.
+
+The target is a render of torus-256 (R = 1, r = 0.4, 48 x 24 segments, eye (0, -3, 2.5), one
+point light at (2, -2, 3), 256 x 256, Phong, hard) with a plastic material; every fit starts
+from the same clearly wrong material and recovers the 10 material numbers (ambient, diffuse,
+specular RGB, shininess). Error = the largest relative error of the 10.
+
+For each solver: compile time (apart), the error after every step against the wall time of
+that step (host clock read by the progress hook), the time to reach 1e-3 and 1e-4, and the
+solve time of a clean run (no progress hook; best of `--repeats`). Adam runs with three
+learning rates and the best is compared with LM. Writes benchmarks/results/fit.json and
+prints a Markdown table.
+
+    python benchmarks/bench_fit.py [--dtype float64|float32] [--adam-steps N] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import difflight as dl  # noqa: E402
+import fitting  # noqa: E402
+
+WHITE = (1.0, 1.0, 1.0, 1.0)
+TRUTH = dl.Material(ambient=(0.2, 0.1, 0.05, 1.0), diffuse=(0.7, 0.3, 0.2, 1.0),
+                    specular=(0.5, 0.5, 0.5, 1.0), shininess=32.0)
+START = dl.Material(ambient=(0.5, 0.5, 0.5, 1.0), diffuse=(0.3, 0.5, 0.8, 1.0),
+                    specular=(0.1, 0.2, 0.1, 1.0), shininess=8.0)
+ADAM_RATES = (1e-3, 1e-2, 3e-2)
+
+
+def _cast(tree, dtype):
+    return jax.tree_util.tree_map(
+        lambda x: x.astype(dtype) if isinstance(x, jax.Array) and jnp.issubdtype(
+            x.dtype, jnp.floating) else x, tree)
+
+
+def torus_256(dtype=jnp.float64):
+    """benchmarks/scenes.py's torus-256 when present, else the same scene built here."""
+    try:
+        from scenes import torus_256 as make  # type: ignore
+        return _cast(make(), dtype)
+    except ImportError:
+        pass
+    mesh = dl.torus(1.0, 0.4, 48, 24)
+    cam = dl.Camera.look_at((0.0, -3.0, 2.5), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), fovy=45.0,
+                            aspect=1.0, near=0.1, far=100.0)
+    light = dl.Light.point((2.0, -2.0, 3.0), diffuse=WHITE, specular=WHITE)
+    scene = dl.Scene(objects=[dl.Object(mesh=mesh, material=TRUTH, shading="phong")],
+                     lights=[light], camera=cam, width=256, height=256,
+                     raster=dl.RasterSettings(mode="hard"))
+    return _cast(scene, dtype)
+
+
+def with_material(scene, m):
+    import equinox as eqx
+    return eqx.tree_at(lambda s: s.objects[0].material, scene, _cast(m, scene.background.dtype))
+
+
+def truth_vector():
+    return np.concatenate([np.asarray(TRUTH.ambient)[:3], np.asarray(TRUTH.diffuse)[:3],
+                           np.asarray(TRUTH.specular)[:3], [float(TRUTH.shininess)]])
+
+
+def errors(param_history):
+    t = truth_vector()
+    return np.max(np.abs(param_history - t) / np.abs(t), axis=1)
+
+
+def time_to(err, elapsed, level):
+    hit = np.flatnonzero(err <= level)
+    if hit.size == 0:
+        return None, None
+    return float(elapsed[hit[0]]), int(hit[0] + 1)
+
+
+def run(label, scene, target, repeats, **kw):
+    """One solver: a run with the progress hook (curve), then clean runs (solve time)."""
+    times = []
+    first = fitting.fit(scene, target, progress=lambda s, l, e: times.append(e), **kw)
+    elapsed = np.asarray(times)
+    # the warm start runs before the first step: its time is in `first.warm_start_time`
+    elapsed = elapsed + first.warm_start_time
+    err = errors(first.param_history)
+    clean = []
+    for _ in range(repeats):
+        r = fitting.fit(scene, target, **kw)
+        clean.append(r.solve_time)
+    t3, s3 = time_to(err, elapsed, 1e-3)
+    t4, s4 = time_to(err, elapsed, 1e-4)
+    row = dict(label=label, solver=kw.get("solver", "lm"), warm_start=kw.get("warm_start"),
+               learning_rate=kw.get("learning_rate"), compile_s=first.compile_time,
+               steps=first.steps, result=first.result, final_error=float(err[-1]),
+               solve_s_clean=float(min(clean)), solve_s_with_progress=first.solve_time,
+               warm_start_s=first.warm_start_time, time_to_1e-3_s=t3, steps_to_1e-3=s3,
+               time_to_1e-4_s=t4, steps_to_1e-4=s4,
+               curve=dict(elapsed_s=elapsed.tolist(), error=err.tolist(),
+                          loss=np.asarray(first.history).tolist()))
+    # A clean estimate of the time to accuracy: the clean solve time pro rata of the steps.
+    for lvl, s in (("1e-3", s3), ("1e-4", s4)):
+        row[f"time_to_{lvl}_clean_s"] = (None if s is None else
+                                         float(min(clean)) * s / max(first.steps, 1))
+    print(f"  {label}: compile {first.compile_time:.2f} s, {first.steps} steps, "
+          f"{first.result}, error {err[-1]:.2e}, solve {min(clean):.3f} s, "
+          f"to 1e-3: {t3 if t3 is None else round(t3, 4)} s, "
+          f"to 1e-4: {t4 if t4 is None else round(t4, 4)} s ({s4} steps)", flush=True)
+    return row
+
+
+def _fmt(x, nd=3):
+    if x is None:
+        return "not reached"
+    return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--dtype", default="float64", choices=("float64", "float32"))
+    ap.add_argument("--adam-steps", type=int, default=3000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="small image, few steps (smoke run)")
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results",
+                                                  "fit.json"))
+    a = ap.parse_args(argv)
+    dtype = jnp.float64 if a.dtype == "float64" else jnp.float32
+    scene = torus_256(dtype)
+    if a.quick:
+        import dataclasses
+        scene = dataclasses.replace(scene, width=64, height=64)
+    target = np.asarray(dl.render(with_material(scene, TRUTH)))
+    start = with_material(scene, START)
+    print(f"torus-256 fit benchmark: {scene.width}x{scene.height}, {a.dtype}, "
+          f"{jax.devices()[0].platform}, {os.cpu_count()} cores", flush=True)
+    common = dict(rtol=1e-10, atol=1e-10, rms_tol=None)
+    rows = []
+    for ws in (False, "linear", True):
+        rows.append(run(f"lm (warm start {ws})", start, target, a.repeats, solver="lm",
+                        warm_start=ws, max_steps=100, **common))
+    for name in ("gn", "dogleg"):
+        rows.append(run(name, start, target, a.repeats, solver=name, warm_start=False,
+                        max_steps=100, **common))
+    rows.append(run("bfgs", start, target, 1, solver="bfgs", warm_start=False,
+                    max_steps=1000, **common))
+    adam_steps = 200 if a.quick else a.adam_steps
+    for lr in ADAM_RATES:
+        rows.append(run(f"adam (lr {lr:g})", start, target, 1, solver="adam", learning_rate=lr,
+                        warm_start=False, max_steps=adam_steps, **common))
+
+    lms = [r for r in rows if r["solver"] == "lm"]
+    lm = min(lms, key=lambda r: (r["time_to_1e-4_s"] is None, r["time_to_1e-4_s"] or 0.0))
+    adams = [r for r in rows if r["solver"] == "adam"]
+    reached = [r for r in adams if r["time_to_1e-3_s"] is not None]
+    best_adam = min(reached, key=lambda r: r["time_to_1e-3_s"]) if reached else min(
+        adams, key=lambda r: r["final_error"])
+    lm_t3 = lm["time_to_1e-3_s"]
+    if best_adam["time_to_1e-3_s"] is not None and lm_t3:
+        ratio, ratio_kind = best_adam["time_to_1e-3_s"] / lm_t3, "measured"
+    else:
+        total = best_adam["solve_s_with_progress"]
+        ratio, ratio_kind = (total / lm_t3 if lm_t3 else None), "lower bound (Adam never reached 1e-3)"
+    targets = dict(
+        lm_steps_to_1e-4=lm["steps_to_1e-4"], lm_steps_target=15,
+        lm_time_to_1e-4_s=lm["time_to_1e-4_s"], lm_time_target_s=1.0,
+        lm_vs_best_adam_to_1e-3=ratio, ratio_kind=ratio_kind, ratio_target=20.0,
+        best_adam=best_adam["label"], lm_variant=lm["label"])
+    targets["met"] = bool(
+        lm["steps_to_1e-4"] is not None and lm["steps_to_1e-4"] <= 15
+        and lm["time_to_1e-4_s"] is not None and lm["time_to_1e-4_s"] < 1.0
+        and ratio is not None and ratio >= 20.0)
+    info = dict(scene=f"torus-256 ({scene.width}x{scene.height}, phong, hard)", dtype=a.dtype,
+                platform=jax.devices()[0].platform, device=str(jax.devices()[0]),
+                cpu_count=os.cpu_count(), python=platform.python_version(),
+                jax=jax.__version__, load_average=os.getloadavg(),
+                date=time.strftime("%Y-%m-%d %H:%M:%S"), truth=truth_vector().tolist(),
+                start=[0.5, 0.5, 0.5, 0.3, 0.5, 0.8, 0.1, 0.2, 0.1, 8.0])
+    os.makedirs(os.path.dirname(a.out), exist_ok=True)
+    with open(a.out, "w") as f:
+        json.dump(dict(info=info, targets=targets, runs=rows), f, indent=1)
+
+    print()
+    print("| solver | compile (s) | steps | result | final error | solve (s) | "
+          "to 1e-3 (s) | to 1e-4 (s) | steps to 1e-4 |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['label']} | {r['compile_s']:.2f} | {r['steps']} | {r['result']} | "
+              f"{r['final_error']:.1e} | {r['solve_s_clean']:.3f} | "
+              f"{_fmt(r['time_to_1e-3_s'])} | {_fmt(r['time_to_1e-4_s'])} | "
+              f"{_fmt(r['steps_to_1e-4'])} |")
+    print()
+    print(f"{lm['label']} (the fastest LM to 1e-4): {lm['steps_to_1e-4']} steps and "
+          f"{_fmt(lm['time_to_1e-4_s'])} s to 1e-4 (targets <= 15 steps, < 1 s); "
+          f"best Adam ({best_adam['label']}) / LM time to 1e-3: "
+          f"{_fmt(ratio, 1)}x ({ratio_kind}; target >= 20x); all met: {targets['met']}")
+    print(f"load average during the run: {os.getloadavg()}; results in {a.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,67 @@
+"""Compaction: interpolate and shade only the candidate slots that hold a face.
+
+Fragments are dense (HS, WS, K) arrays, but many slots are empty (background pixels, pixels
+with fewer than K candidates). When the candidate faces are concrete (outside a user's `jit`,
+also under `jax.grad`) the number of filled slots is known before compiling, so the compiled
+step gathers just those `n` slots (`n` rounded up, static), works on flat (n,) arrays (XLA:CPU
+is several times faster on flat arrays than on (HS, WS, K, 3)-shaped ones) and scatters the
+results back. Inside a user's `jit` every slot is processed (same values, more work).
+
+The capacity `n` of each structure is remembered and reused while `count <= n <= 2 count`, so
+re-rendering with moving geometry rarely recompiles.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._params import concrete_value
+
+__all__ = ["capacity", "select", "scatter"]
+
+_CACHE: dict = {}
+_CACHE_SIZE = 128
+
+
+def _round_up(count: int) -> int:
+    """`count` rounded up to 1/8 of its power of two (at least 256): <= 12.5% waste."""
+    count = max(int(count), 1)
+    step = max(256, 1 << max(0, int(np.ceil(np.log2(count))) - 3))
+    return -(-count // step) * step
+
+
+def capacity(face, key) -> int | None:
+    """The static number of slots to process for candidate faces `face` (None: all of them,
+    because `face` is traced). `key` names the structure (for the reuse cache)."""
+    v = concrete_value(jax.lax.stop_gradient(face))
+    if v is None:
+        return None
+    count = int(np.count_nonzero(v >= 0))
+    total = v.size
+    old = _CACHE.get(key)
+    if old is not None and count <= old <= max(2 * count, 256):
+        return min(old, total)
+    n = min(_round_up(count), total)
+    if len(_CACHE) >= _CACHE_SIZE:
+        _CACHE.pop(next(iter(_CACHE)))
+    _CACHE[key] = n
+    return n
+
+
+def select(face_flat, n: int | None):
+    """Flat slot indices to process and their validity. Padding slots point past the end
+    (index `N0`), so `scatter` drops them."""
+    total = face_flat.shape[0]
+    filled = face_flat >= 0
+    if n is None:
+        return jnp.arange(total, dtype=jnp.int32), filled
+    idx = jnp.nonzero(filled, size=n, fill_value=total)[0].astype(jnp.int32)
+    return idx, idx < total
+
+
+def scatter(values, idx, total: int, fill=0.0):
+    """Dense (total, ...) array with `values` at `idx` and `fill` elsewhere."""
+    out = jnp.full((total,) + values.shape[1:], fill, values.dtype)
+    return out.at[idx].set(values, mode="drop", unique_indices=True)
