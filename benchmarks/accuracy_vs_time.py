@@ -69,9 +69,9 @@ class Settings:
     size: int = 256
     samples: int = 1
     mode: str = "hard"
-    sigma: float = 1e-2
+    sigma: float = 0.1
     gamma: float = 1e-3
-    candidates: int = 8
+    candidates: int = 16
     tess: int = 2
     shading: str = "phong"
     dtype: str = "float32"
@@ -229,20 +229,19 @@ def to_size(img: np.ndarray, size: int) -> np.ndarray:
 
 
 def timed(fn, repeats):
+    """(result, median ms, compile s): a first (compiling) call, then up to `repeats` timed
+    calls (fewer for slow calls: 5 above 0.1 s, 3 above 1 s)."""
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn())
     first = time.perf_counter() - t0
     times = []
-    for _ in range(repeats):
+    while len(times) < repeats:
         t0 = time.perf_counter()
         jax.block_until_ready(fn())
         times.append(time.perf_counter() - t0)
+        repeats = min(repeats, 3 if times[0] > 1.0 else 5 if times[0] > 0.1 else repeats)
     med = statistics.median(times)
     return out, med * 1e3, max(first - med, 0.0)
-
-
-def _repeats(ms, base):
-    return base if ms < 300 else max(3, base // 2)
 
 
 # --- rendering -------------------------------------------------------------------------------
@@ -283,7 +282,7 @@ def measure_render(name, st: Settings, ref_img, ref_g, repeats=5, grads=True) ->
     if grads:
         th = theta0(name, scene)
         vg = jax.value_and_grad(lambda t: weighted_mean(dl.render(with_theta(name, scene, t))))
-        (_, g), ms_b, comp_b = timed(lambda: vg(th), _repeats(ms * 3, repeats))
+        (_, g), ms_b, comp_b = timed(lambda: vg(th), repeats)
         es, eg, rel = grad_errors(g, ref_g)
         out.update(ms_forward_backward=ms_b, compile_forward_backward_s=comp_b,
                    grad_err_shading=es, grad_err_geometry=eg, grad_rel_errors=rel,
@@ -298,18 +297,19 @@ KNOBS = {
     "shading": ("shading", ["flat", "gouraud", "phong"], ["gouraud", "phong"],
                 ["gouraud", "phong"], True),
     "dtype": ("dtype", ["float32", "float64"], [], [], True),
-    "soft_sigma": ("sigma", [1e-1, 1e-2, 1e-3], [1e-2], [], True),
+    "soft_sigma": ("sigma", [1.0, 0.1, 0.01], [0.1], [], True),
     "soft_gamma": ("gamma", [1e-1, 1e-2, 1e-4], [], [], True),
-    "soft_candidates": ("candidates", [1, 4, 8], [], [], True),
+    "soft_candidates": ("candidates", [1, 4, 8, 16, 32], [], [], True),
     "tessellation": ("tess", [0, 1, 2, 3, 4], [0, 1, 2], [], False),
 }
 
 
-def render_sweeps(name, quick=False, log=print) -> dict:
+def render_sweeps(name, quick=False, log=print, knobs=None, previous=None) -> dict:
     """Every rendering knob of scene `name`, one at a time from the default settings.
 
-    Soft knobs switch the raster mode to soft (sigma 1e-2, gamma 1e-3, K 8 unless swept);
+    Soft knobs switch the raster mode to soft (sigma 0.1, gamma 1e-3, K 16 unless swept);
     the tessellation knob uses Gouraud shading (against the fine Phong reference).
+    `knobs`: only these (the others' points are taken from `previous`, a former result).
     """
     base = Settings(size=32 if quick else 256)
     ref = dataclasses.replace(REFERENCE, size=base.size, tess=3 if quick else 4)
@@ -319,6 +319,9 @@ def render_sweeps(name, quick=False, log=print) -> dict:
     col = 3 if quick else (1 if name == "torus-256" else 2)
     points, cache = [], {}
     for knob, spec in KNOBS.items():
+        if knobs is not None and knob not in knobs:
+            points += [p for p in (previous or {}).get("points", []) if p["knob"] == knob]
+            continue
         field = spec[0]
         for v in spec[col]:
             st = dataclasses.replace(base, **{field: v})
@@ -333,7 +336,9 @@ def render_sweeps(name, quick=False, log=print) -> dict:
                 cache[st] = measure_render(name, st, ref_img, ref_g, repeats=7, grads=grads)
                 r = cache[st]
                 log(f"  {name} {knob}={v}: rmse {r['rmse']:.2e} fwd {r['ms_forward']:.1f} ms "
-                    f"fwd+bwd {r.get('ms_forward_backward', float('nan')):.1f} ms "
+                    f"fwd+bwd {r.get('ms_forward_backward', float('nan')):.1f} ms, grad err "
+                    f"{r.get('grad_err_shading', float('nan')):.2e} / "
+                    f"{r.get('grad_err_geometry', float('nan')):.2e} "
                     f"({time.perf_counter() - t0:.1f} s)")
             points.append({"knob": knob, "value": v, **cache[st]})
     return {"reference": {"settings": dataclasses.asdict(ref), "label": ref.label(),
@@ -348,6 +353,7 @@ FIT_START = dl.Material(ambient=(0.05, 0.05, 0.05, 1.0), diffuse=(0.4, 0.4, 0.4,
                         specular=(0.2, 0.2, 0.2, 1.0), shininess=10.0)
 MATERIAL_TRUTH = np.array([0.2, 0.1, 0.05, 0.7, 0.3, 0.2, 0.5, 0.5, 0.5, 32.0])
 LIGHT_TRUTH = np.array([2.0, -2.0, 3.0])
+NOISE = 1.0 / 255  # camera-like noise of the "noisy" targets, before 8-bit rounding
 
 
 def _fit_scene(size, material, angle=0.0, light=(2.0, -2.0, 3.0)):
@@ -356,54 +362,70 @@ def _fit_scene(size, material, angle=0.0, light=(2.0, -2.0, 3.0)):
     return _set_light(sc, "position", lambda a: jnp.asarray([*light, 1.0], a.dtype))
 
 
-def _target(size, angle=0.0):
+def make_target(size, kind="noisy", angle=0.0, seed=0):
+    """The truth rendered at `size`: "exact" (float64) or "noisy" (Gaussian noise of 1/255,
+    then rounded to 8 bits: an 8-bit camera image; the noise dithers the rounding so that
+    more pixels do average it out, which rounding alone would not: a dark channel that is
+    constant over a region is rounded the same way everywhere)."""
     img = np.asarray(dl.render(_fit_scene(size, TORUS_MATERIAL, angle)))
-    return np.round(np.clip(img, 0.0, 1.0) * 255).astype(np.uint8)  # an 8-bit image, as read
+    if kind == "exact":
+        return img
+    rng = np.random.default_rng(seed + int(angle) + 1000 * size)
+    noisy = img + rng.normal(0.0, NOISE, img.shape) * (img[..., 3:] > 0)
+    return np.round(np.clip(noisy, 0.0, 1.0) * 255).astype(np.uint8)
 
 
 def _param_error(values, truth):
     return float(np.max(np.abs(np.asarray(values) - truth) / np.abs(truth)))
 
 
-def _history_errors(res, truth):
-    return [_param_error(row, truth) for row in np.asarray(res.param_history)]
-
-
 def run_fit(size=64, solver="lm", rtol=1e-8, max_steps=100, views=1, start=None,
-            learning_rate=1e-2, warm_start=False, free_light=False, targets=None):
-    """One fit of the torus material (and light position) against 8-bit targets."""
+            learning_rate=1e-2, warm_start=False, free_light=False, kind="noisy",
+            targets=None, repeats=3):
+    """Fits of the torus material (and light position) from a clearly wrong start; the solve
+    is repeated `repeats` times (the compiled program is reused) and its median time kept."""
     import fitting
 
     angles = [0.0, 120.0, 240.0][:views]
-    tg = targets if targets is not None else [_target(size, a) for a in angles]
+    tg = targets if targets is not None else [make_target(size, kind, a) for a in angles]
     start = FIT_START if start is None else start
     light0 = (1.5, -2.5, 2.5) if free_light else (2.0, -2.0, 3.0)
     scene = _fit_scene(size, start, 0.0, light0)
     free = ["material.ambient", "material.diffuse", "material.specular", "material.shininess"]
     free += ["lights[0].position"] if free_light else []
     vs = [dataclasses.replace(scene, camera=_camera(a)) for a in angles] if views > 1 else None
-    t0 = time.perf_counter()
-    res = fitting.fit(scene, tg if views > 1 else tg[0], free=free, solver=solver, rtol=rtol,
-                      atol=rtol, max_steps=max_steps, views=vs, warm_start=warm_start,
-                      learning_rate=learning_rate, uncertainty=False, rms_tol=None)
-    wall = time.perf_counter() - t0
+    runs = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = fitting.fit(scene, tg if views > 1 else tg[0], free=free, solver=solver,
+                          rtol=rtol, atol=rtol, max_steps=max_steps, views=vs,
+                          warm_start=warm_start, learning_rate=learning_rate,
+                          uncertainty=False, rms_tol=None)
+        runs.append((res, time.perf_counter() - t0))
+    res = runs[0][0]
     truth = np.concatenate([MATERIAL_TRUTH, LIGHT_TRUTH]) if free_light else MATERIAL_TRUTH
     x = np.array([p.value for p in res.parameters])
+    hist = [_param_error(row, truth) for row in np.asarray(res.param_history)]
     return res, {"param_error": _param_error(x, truth), "steps": int(res.steps),
-                 "result": res.result, "solve_s": float(res.solve_time),
-                 "compile_s": float(res.compile_time), "prepare_s": float(res.prepare_time),
-                 "wall_s": wall, "history_errors": _history_errors(res, truth),
-                 "size": size, "solver": solver, "rtol": rtol, "views": views}
+                 "result": res.result, "solve_s": statistics.median(r.solve_time for r, _ in runs),
+                 "prepare_s": statistics.median(r.prepare_time for r, _ in runs),
+                 "compile_s": float(res.compile_time), "history_errors": hist,
+                 "wall_first_s": runs[0][1], "size": size, "solver": solver, "rtol": rtol,
+                 "views": views, "targets": kind, "repeats": repeats,
+                 "rms": float(res.rms)}
 
 
 def fit_sweeps(quick=False, log=print) -> list:
+    """Fitting knobs. Solver, tolerance and max steps on exact targets (how fast each reaches
+    the truth); target resolution, coarse-to-fine and views on noisy 8-bit targets (how much
+    data it takes to pin the parameters down)."""
     points = []
 
-    def add(knob, value, info):
-        points.append({"knob": knob, "value": value, **info})
+    def add(knob, value, info, **extra):
+        points.append({"knob": knob, "value": value, **info, **extra})
         log(f"  fit {knob}={value}: error {info['param_error']:.2e} in {info['steps']} steps, "
-            f"solve {info['solve_s']:.2f} s (+ prepare {info['prepare_s']:.2f} s, compile "
-            f"{info['compile_s']:.1f} s) [{info['result']}]")
+            f"solve {info['solve_s']:.3f} s (+ prepare {info['prepare_s']:.3f} s, compile "
+            f"{info['compile_s']:.1f} s) [{info['result']}, {info['targets']}]")
         return info
 
     size = 32 if quick else 64
@@ -411,16 +433,17 @@ def fit_sweeps(quick=False, log=print) -> list:
         ("lm", {}), ("gn", {}), ("dogleg", {}), ("bfgs", {}),
         ("adam", {"learning_rate": 3e-2}), ("adam", {"learning_rate": 1e-1}),
         ("lm", {"warm_start": True})]
+    exact = [make_target(size, "exact")]
     for solver, kw in solvers:
         steps = 400 if solver == "adam" else 100
-        _, info = run_fit(size, solver, max_steps=steps, **kw)
+        _, info = run_fit(size, solver, max_steps=steps, kind="exact", targets=exact,
+                          repeats=1 if quick else 3, **kw)
         label = solver + (f" lr={kw['learning_rate']:g}" if "learning_rate" in kw else "") + (
             " + warm start" if kw.get("warm_start") else "")
-        info["label"] = label
-        add("solver", label, info)
+        add("solver", label, info, label=label)
         if solver == "lm" and not kw:
             lm = info
-    # max steps: the iterates of the LM run (the same program stopped earlier).
+    # max steps: the iterates of the LM run (the same program, stopped earlier).
     per_step = lm["solve_s"] / max(lm["steps"], 1)
     for k in (1, 2, 3, 5, 8, 13):
         if k <= len(lm["history_errors"]):
@@ -428,28 +451,27 @@ def fit_sweeps(quick=False, log=print) -> list:
                                  "solve_s": per_step * k, "result": "from history"})
     if quick:
         return points
-    for tol in (1e-2, 1e-4):
-        add("tolerance", tol, run_fit(size, "lm", rtol=tol)[1])
+    for tol in (1e-2, 1e-4, 1e-6):
+        add("tolerance", tol, run_fit(size, "lm", rtol=tol, kind="exact", targets=exact)[1])
     add("tolerance", 1e-8, lm)
-    by_size = {size: lm}
-    targets = {}
-    for s in (32, 128, 256):
-        targets[s] = [_target(s)]
-        by_size[s] = add("resolution", s, run_fit(s, "lm", targets=targets[s])[1])
-    add("resolution", size, lm)
+    targets = {s: [make_target(s)] for s in (32, 64, 128, 256)}
+    for s in (32, 64, 128, 256):
+        add("resolution", s, run_fit(s, "lm", targets=targets[s])[1])
     # Coarse to fine: fit small, start the next resolution from its result (same programs).
     for sched in ((32, 256), (64, 256), (32, 64, 128, 256)):
-        start, total, comp, errs = FIT_START, 0.0, 0.0, []
+        start, total, prep, comp, errs, steps = FIT_START, 0.0, 0.0, 0.0, [], []
         for s in sched:
-            res, info = run_fit(s, "lm", start=start,
-                                targets=targets.get(s) or [_target(s)])
+            res, info = run_fit(s, "lm", start=start, targets=targets[s])
             start = res.scene.objects[0].material
-            total += info["solve_s"] + info["prepare_s"]
+            total += info["solve_s"]
+            prep += info["prepare_s"]
             comp += info["compile_s"]
             errs.append(info["param_error"])
-        add("coarse_to_fine", "->".join(map(str, sched)),
-            {**info, "solve_s": total, "prepare_s": 0.0, "compile_s": comp,
-             "stage_errors": errs, "label": "->".join(map(str, sched))})
+            steps.append(info["steps"])
+        label = "->".join(map(str, sched))
+        add("coarse_to_fine", label, {**info, "solve_s": total, "prepare_s": prep,
+                                      "compile_s": comp, "steps": sum(steps)},
+            stage_errors=errs, stage_steps=steps, label=label)
     for v in (1, 2, 3):
         add("views", v, run_fit(size, "lm", views=v, free_light=True)[1])
     return points
@@ -458,15 +480,31 @@ def fit_sweeps(quick=False, log=print) -> list:
 # --- the whole run, fronts, recommendations, plot ----------------------------------------------
 
 
-def run_sweeps(quick=False, log=print) -> dict:
-    """Every sweep; returns the JSON-able results (also the notebook's data)."""
-    t0 = time.perf_counter()
+def run_sweeps(quick=False, log=print, *, scenes=None, knobs=None, fit=True,
+               previous=None) -> dict:
+    """Every sweep; returns the JSON-able results (also the notebook's data).
+
+    `scenes`, `knobs`, `fit`: run only these parts; the rest is taken from `previous` (a
+    former result, e.g. the JSON this script wrote) so a part can be re-measured alone.
+    """
+    t0, c0 = time.perf_counter(), time.process_time()
+    prev = previous or {}
     out = {"meta": {**machine_meta(), "quick": quick}, "render": {}, "fit": None}
     for name in (["torus-256"] if quick else list(SCENES)):
-        out["render"][name] = render_sweeps(name, quick, log)
-    out["fit"] = fit_sweeps(quick, log)
+        if scenes is not None and name not in scenes:
+            out["render"][name] = prev["render"][name]
+            continue
+        out["render"][name] = render_sweeps(name, quick, log, knobs,
+                                            prev.get("render", {}).get(name))
+    out["fit"] = fit_sweeps(quick, log) if fit or not prev else prev["fit"]
     out["recommended"] = recommend(out)
     out["meta"]["total_s"] = time.perf_counter() - t0
+    out["meta"]["cpu_s"] = time.process_time() - c0
+    if previous is not None:
+        out["meta"]["parts_rerun"] = {"scenes": scenes, "knobs": knobs, "fit": fit}
+        out["meta"]["earlier_runs"] = [*prev.get("meta", {}).get("earlier_runs", []),
+                                       {k: v for k, v in prev.get("meta", {}).items()
+                                        if k != "earlier_runs"}]
     return out
 
 
@@ -482,10 +520,11 @@ def pareto_front(points, x="ms_forward", y="rmse"):
     return front
 
 
-BUDGETS = {  # image RMSE (of [0, 1] RGB), shading-gradient error, fitting parameter error
-    "preview": (4 / 255, 0.1, 1e-2),
-    "default": (1 / 255, 0.02, 1e-3),
+BUDGETS = {  # image RMSE (of [0, 1] RGB), fitting parameter error (max relative)
+    "preview": (4 / 255, 1e-2),
+    "default": (1 / 255, 1e-3),
 }
+RENDER_KNOBS = ("resolution", "supersampling", "shading", "dtype", "tessellation")
 
 
 def _cheapest(points, knob, err_key, budget, time_key):
@@ -493,44 +532,64 @@ def _cheapest(points, knob, err_key, budget, time_key):
     return min(ok, key=lambda p: p[time_key]) if ok else None
 
 
-def _best(points, knob, err_key):
-    pts = [p for p in points if p["knob"] == knob and err_key in p]
-    return min(pts, key=lambda p: p[err_key]) if pts else None
+def time_to_reach(p, err):
+    """Seconds (solve, from the iterates) until a fit's parameter error is <= `err`."""
+    h = p["history_errors"]
+    k = next((i + 1 for i, e in enumerate(h) if e <= err), None)
+    return None if k is None else p["prepare_s"] + p["solve_s"] * k / max(len(h), 1)
 
 
 def recommend(results) -> dict:
-    """Per knob, from the torus sweeps: the cheapest measured value within each budget
-    ("preview", "default"), and the most accurate one ("exact"); the fitting choices likewise."""
+    """From the torus-256 sweeps, per knob: the cheapest measured value within each budget
+    ("preview", "default"; `BUDGETS`) and the most accurate measured value ("exact"); for
+    fitting, the solver reaching the budget first (exact targets) and the cheapest target
+    resolution or schedule whose error (noisy 8-bit targets) is within it."""
     pts = results["render"]["torus-256"]["points"]
-    fit = results["fit"]
+    fit = results["fit"] or []
     rec = {}
     for level in ("preview", "default", "exact"):
         row = {}
-        for knob in ("resolution", "supersampling", "shading", "dtype", "tessellation"):
+        for knob in RENDER_KNOBS:
+            kp = [p for p in pts if p["knob"] == knob]
+            if not kp:
+                continue
             if level == "exact":
-                p = _best(pts, knob, "rmse")
+                p = min(kp, key=lambda p: (p["rmse"], p["ms_forward"]))
             else:
                 p = _cheapest(pts, knob, "rmse", BUDGETS[level][0], "ms_forward")
             if p is not None:
                 row[knob] = {"value": p["value"], "rmse": p["rmse"], "ms_forward": p["ms_forward"]}
         soft = [p for p in pts if p["knob"].startswith("soft") and "grad_err_geometry" in p]
-        if soft:  # soft only pays where silhouettes need gradients: the best geometry gradient
-            p = min(soft, key=lambda p: (p["grad_err_geometry"], p["ms_forward_backward"]))
-            row["soft (geometry gradients)"] = {
-                "value": f"sigma={p['settings']['sigma']:g} gamma={p['settings']['gamma']:g} "
-                         f"K={p['settings']['candidates']}",
-                "grad_err_geometry": p["grad_err_geometry"],
+        if soft:  # soft pays only where silhouettes need gradients: their error decides
+            budget = {"preview": 0.3, "default": 0.1, "exact": 0.0}[level]
+            ok = [p for p in soft if p["grad_err_geometry"] <= budget]
+            p = (min(ok, key=lambda p: p["ms_forward_backward"]) if ok else
+                 min(soft, key=lambda p: (p["grad_err_geometry"], p["ms_forward_backward"])))
+            st = p["settings"]
+            row["soft (silhouette gradients)"] = {
+                "value": f"sigma={st['sigma']:g} gamma={st['gamma']:g} K={st['candidates']}",
+                "grad_err_geometry": p["grad_err_geometry"], "rmse": p["rmse"],
                 "ms_forward_backward": p["ms_forward_backward"]}
-        fits = [p for p in fit if p["knob"] in ("solver", "tolerance", "resolution",
-                                                "coarse_to_fine")]
-        if level == "exact":
-            p = min(fits, key=lambda p: (p["param_error"], p["solve_s"])) if fits else None
-        else:
-            ok = [p for p in fits if p["param_error"] <= BUDGETS[level][2]]
-            p = min(ok, key=lambda p: p["solve_s"]) if ok else None
-        if p is not None:
-            row["fit"] = {"knob": p["knob"], "value": p["value"], "param_error": p["param_error"],
-                          "solve_s": p["solve_s"], "compile_s": p["compile_s"]}
+        solvers = [p for p in fit if p["knob"] == "solver"]
+        noisy = [p for p in fit if p["knob"] in ("resolution", "coarse_to_fine")]
+        if solvers:
+            err = BUDGETS[level][1] if level != "exact" else 1e-8
+            reach = [(time_to_reach(p, err), p) for p in solvers]
+            reach = [(t, p) for t, p in reach if t is not None]
+            if reach:
+                t, p = min(reach, key=lambda tp: tp[0])
+                row["fit solver"] = {"value": p["value"], "error": err, "seconds": t,
+                                     "compile_s": p["compile_s"]}
+        if noisy:
+            if level == "exact":
+                p = min(noisy, key=lambda p: (p["param_error"], p["solve_s"]))
+            else:
+                ok = [p for p in noisy if p["param_error"] <= BUDGETS[level][1]]
+                p = min(ok, key=lambda p: p["solve_s"] + p["prepare_s"]) if ok else None
+            if p is not None:
+                row["fit targets"] = {"knob": p["knob"], "value": p["value"],
+                                      "param_error": p["param_error"],
+                                      "seconds": p["solve_s"] + p["prepare_s"]}
         rec[level] = row
     return rec
 
@@ -575,14 +634,14 @@ def plot_pareto(results, path):
     for ki, p in enumerate([p for p in fit if p["knob"] == "solver"]):
         h = p["history_errors"]
         t = np.arange(1, len(h) + 1) * p["solve_s"] / max(len(h), 1) + p["prepare_s"]
-        ax.plot(t, h, "-", lw=1, color=f"C{ki}", label=p["value"])
+        ax.plot(t, h, "-", lw=1, color=f"C{ki}", label=f"{p['value']} (exact targets)")
     others = [p for p in fit if p["knob"] in ("tolerance", "resolution", "coarse_to_fine",
                                               "views")]
     for ki, knob in enumerate(dict.fromkeys(p["knob"] for p in others)):
         kp = [p for p in others if p["knob"] == knob]
         ax.scatter([p["solve_s"] + p["prepare_s"] for p in kp], [p["param_error"] for p in kp],
                    marker=markers[(ki + 1) % len(markers)], color="k", s=30, alpha=0.7,
-                   label=knob)
+                   label=f"{knob} ({kp[0].get('targets', 'noisy')} targets)")
     ax.set(xscale="log", yscale="log", xlabel="fit wall time, compile apart (s)",
            ylabel="max relative parameter error", title="fitting: parameter error vs time")
     for a in axes:
@@ -609,13 +668,14 @@ def markdown(results) -> str:
                          f" | {p.get('grad_err_shading', float('nan')):.2e} | "
                          f"{p.get('grad_err_geometry', float('nan')):.2e} | "
                          f"{p['compile_forward_s'] + p.get('compile_forward_backward_s', 0):.1f} |")
-    lines += ["\n**fitting** (torus material, 8-bit targets)\n",
-              "| knob | value | max rel. param error | steps | solve s | compile s | result |",
-              "|---|---|---:|---:|---:|---:|---|"]
+    lines += ["\n**fitting** (torus material k_a, k_d, k_s, shininess; + light position for "
+              "views)\n",
+              "| knob | value | targets | max rel. param error | steps | solve s (+ raster) | "
+              "compile s | result |", "|---|---|---|---:|---:|---:|---:|---|"]
     for p in results["fit"]:
-        lines.append(f"| {p['knob']} | {p['value']} | {p['param_error']:.2e} | {p['steps']} | "
-                     f"{p['solve_s'] + p['prepare_s']:.3f} | {p['compile_s']:.1f} | "
-                     f"{p['result']} |")
+        lines.append(f"| {p['knob']} | {p['value']} | {p.get('targets', '')} | "
+                     f"{p['param_error']:.2e} | {p['steps']} | {p['solve_s']:.3f} (+ "
+                     f"{p['prepare_s']:.3f}) | {p['compile_s']:.1f} | {p['result']} |")
     return "\n".join(lines)
 
 
@@ -624,8 +684,20 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="a small subset (< ~1 min)")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "accuracy_vs_time.json"))
     ap.add_argument("--plot", default=os.path.join(HERE, "results", "pareto.png"))
+    ap.add_argument("--update", action="store_true",
+                    help="re-measure only --scenes / --knobs / --fit, keep the rest of --out")
+    ap.add_argument("--scenes", help="comma-separated scenes to (re)run")
+    ap.add_argument("--knobs", help="comma-separated rendering knobs to (re)run")
+    ap.add_argument("--no-fit", action="store_true", help="keep the fitting part of --out")
     args = ap.parse_args(argv)
-    res = run_sweeps(args.quick, log=lambda s: print(s, file=sys.stderr, flush=True))
+    previous = None
+    if args.update:
+        with open(args.out) as f:
+            previous = json.load(f)
+    split = (lambda x: None if x is None else x.split(","))
+    res = run_sweeps(args.quick, log=lambda s: print(s, file=sys.stderr, flush=True),
+                     scenes=split(args.scenes), knobs=split(args.knobs), fit=not args.no_fit,
+                     previous=previous)
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as f:
         json.dump(res, f, indent=1)
@@ -633,7 +705,7 @@ def main(argv=None):
     print(markdown(res))
     print("\nrecommended:", json.dumps(res["recommended"], indent=1))
     print(f"wrote {os.path.relpath(args.out)} and {os.path.relpath(args.plot)} "
-          f"in {res['meta']['total_s']:.0f} s")
+          f"in {res['meta']['total_s']:.0f} s (CPU {res['meta']['cpu_s']:.0f} s)")
 
 
 if __name__ == "__main__":

@@ -5,9 +5,11 @@ point light at (2, -2, 3), 256 x 256, Phong, hard) with a plastic material; ever
 from the same clearly wrong material and recovers the 10 material numbers (ambient, diffuse,
 specular RGB, shininess). Error = the largest relative error of the 10.
 
-For each solver: compile time (apart), the error after every step against the wall time of
-that step (host clock read by the progress hook), the time to reach 1e-3 and 1e-4, and the
-solve time of a clean run (no progress hook; best of `--repeats`). Adam runs with three
+For each solver: compile time (apart); the error after every step against the wall time of
+that step (host clock read by the progress hook: the curves in the JSON); the solve time of
+clean runs (no progress hook, which syncs the host every step; best of `--repeats`); and the
+time to reach 1e-3 and 1e-4, estimated without the hook as the clean warm start plus the
+clean loop time pro rata of the steps needed (all steps cost the same). Adam runs with three
 learning rates and the best is compared with LM. Writes benchmarks/results/fit.json and
 prints a Markdown table.
 
@@ -37,8 +39,9 @@ import difflight as dl  # noqa: E402
 import fitting  # noqa: E402
 
 WHITE = (1.0, 1.0, 1.0, 1.0)
+# shininess 45 is not on the warm start's grid (fitting._warmstart.SHININESS_GRID)
 TRUTH = dl.Material(ambient=(0.2, 0.1, 0.05, 1.0), diffuse=(0.7, 0.3, 0.2, 1.0),
-                    specular=(0.5, 0.5, 0.5, 1.0), shininess=32.0)
+                    specular=(0.5, 0.5, 0.5, 1.0), shininess=45.0)
 START = dl.Material(ambient=(0.5, 0.5, 0.5, 1.0), diffuse=(0.3, 0.5, 0.8, 1.0),
                     specular=(0.1, 0.2, 0.1, 1.0), shininess=8.0)
 ADAM_RATES = (1e-3, 1e-2, 3e-2)
@@ -92,33 +95,38 @@ def time_to(err, elapsed, level):
 def run(label, scene, target, repeats, **kw):
     """One solver: a run with the progress hook (curve), then clean runs (solve time)."""
     times = []
-    first = fitting.fit(scene, target, progress=lambda s, l, e: times.append(e), **kw)
+    first = fitting.fit(scene, target, progress=lambda step, loss, e: times.append(e), **kw)
     elapsed = np.asarray(times)
     # the warm start runs before the first step: its time is in `first.warm_start_time`
     elapsed = elapsed + first.warm_start_time
     err = errors(first.param_history)
-    clean = []
+    clean, clean_ws = [], []
     for _ in range(repeats):
         r = fitting.fit(scene, target, **kw)
         clean.append(r.solve_time)
+        clean_ws.append(r.warm_start_time)
+    best = int(np.argmin(clean))
     t3, s3 = time_to(err, elapsed, 1e-3)
     t4, s4 = time_to(err, elapsed, 1e-4)
     row = dict(label=label, solver=kw.get("solver", "lm"), warm_start=kw.get("warm_start"),
                learning_rate=kw.get("learning_rate"), compile_s=first.compile_time,
                steps=first.steps, result=first.result, final_error=float(err[-1]),
                solve_s_clean=float(min(clean)), solve_s_with_progress=first.solve_time,
-               warm_start_s=first.warm_start_time, time_to_1e-3_s=t3, steps_to_1e-3=s3,
-               time_to_1e-4_s=t4, steps_to_1e-4=s4,
+               warm_start_s=first.warm_start_time, **{
+                   "time_to_1e-3_s": t3, "steps_to_1e-3": s3,
+                   "time_to_1e-4_s": t4, "steps_to_1e-4": s4},
                curve=dict(elapsed_s=elapsed.tolist(), error=err.tolist(),
                           loss=np.asarray(first.history).tolist()))
-    # A clean estimate of the time to accuracy: the clean solve time pro rata of the steps.
+    # A clean estimate of the time to accuracy (no progress hook, which syncs the host every
+    # step): the clean warm start, then the clean loop time pro rata of the steps.
+    ws, loop = clean_ws[best], clean[best] - clean_ws[best]
     for lvl, s in (("1e-3", s3), ("1e-4", s4)):
         row[f"time_to_{lvl}_clean_s"] = (None if s is None else
-                                         float(min(clean)) * s / max(first.steps, 1))
+                                         float(ws + loop * s / max(first.steps, 1)))
     print(f"  {label}: compile {first.compile_time:.2f} s, {first.steps} steps, "
           f"{first.result}, error {err[-1]:.2e}, solve {min(clean):.3f} s, "
-          f"to 1e-3: {t3 if t3 is None else round(t3, 4)} s, "
-          f"to 1e-4: {t4 if t4 is None else round(t4, 4)} s ({s4} steps)", flush=True)
+          f"to 1e-3: {_fmt(row['time_to_1e-3_clean_s'], 4)} s, "
+          f"to 1e-4: {_fmt(row['time_to_1e-4_clean_s'], 4)} s ({s4} steps)", flush=True)
     return row
 
 
@@ -162,25 +170,27 @@ def main(argv=None):
                         warm_start=False, max_steps=adam_steps, **common))
 
     lms = [r for r in rows if r["solver"] == "lm"]
-    lm = min(lms, key=lambda r: (r["time_to_1e-4_s"] is None, r["time_to_1e-4_s"] or 0.0))
+    lm = min(lms, key=lambda r: (r["time_to_1e-4_clean_s"] is None,
+                                 r["time_to_1e-4_clean_s"] or 0.0))
     adams = [r for r in rows if r["solver"] == "adam"]
-    reached = [r for r in adams if r["time_to_1e-3_s"] is not None]
-    best_adam = min(reached, key=lambda r: r["time_to_1e-3_s"]) if reached else min(
+    reached = [r for r in adams if r["time_to_1e-3_clean_s"] is not None]
+    best_adam = min(reached, key=lambda r: r["time_to_1e-3_clean_s"]) if reached else min(
         adams, key=lambda r: r["final_error"])
-    lm_t3 = lm["time_to_1e-3_s"]
-    if best_adam["time_to_1e-3_s"] is not None and lm_t3:
-        ratio, ratio_kind = best_adam["time_to_1e-3_s"] / lm_t3, "measured"
+    lm_t3 = lm["time_to_1e-3_clean_s"]
+    if best_adam["time_to_1e-3_clean_s"] is not None and lm_t3:
+        ratio, ratio_kind = best_adam["time_to_1e-3_clean_s"] / lm_t3, "measured"
     else:
-        total = best_adam["solve_s_with_progress"]
-        ratio, ratio_kind = (total / lm_t3 if lm_t3 else None), "lower bound (Adam never reached 1e-3)"
-    targets = dict(
-        lm_steps_to_1e-4=lm["steps_to_1e-4"], lm_steps_target=15,
-        lm_time_to_1e-4_s=lm["time_to_1e-4_s"], lm_time_target_s=1.0,
-        lm_vs_best_adam_to_1e-3=ratio, ratio_kind=ratio_kind, ratio_target=20.0,
-        best_adam=best_adam["label"], lm_variant=lm["label"])
+        total = best_adam["solve_s_clean"]
+        ratio = total / lm_t3 if lm_t3 else None
+        ratio_kind = "lower bound (Adam never reached 1e-3)"
+    targets = {
+        "lm_steps_to_1e-4": lm["steps_to_1e-4"], "lm_steps_target": 15,
+        "lm_time_to_1e-4_s": lm["time_to_1e-4_clean_s"], "lm_time_target_s": 1.0,
+        "lm_vs_best_adam_to_1e-3": ratio, "ratio_kind": ratio_kind, "ratio_target": 20.0,
+        "best_adam": best_adam["label"], "lm_variant": lm["label"]}
     targets["met"] = bool(
         lm["steps_to_1e-4"] is not None and lm["steps_to_1e-4"] <= 15
-        and lm["time_to_1e-4_s"] is not None and lm["time_to_1e-4_s"] < 1.0
+        and lm["time_to_1e-4_clean_s"] is not None and lm["time_to_1e-4_clean_s"] < 1.0
         and ratio is not None and ratio >= 20.0)
     info = dict(scene=f"torus-256 ({scene.width}x{scene.height}, phong, hard)", dtype=a.dtype,
                 platform=jax.devices()[0].platform, device=str(jax.devices()[0]),
@@ -199,11 +209,11 @@ def main(argv=None):
     for r in rows:
         print(f"| {r['label']} | {r['compile_s']:.2f} | {r['steps']} | {r['result']} | "
               f"{r['final_error']:.1e} | {r['solve_s_clean']:.3f} | "
-              f"{_fmt(r['time_to_1e-3_s'])} | {_fmt(r['time_to_1e-4_s'])} | "
+              f"{_fmt(r['time_to_1e-3_clean_s'])} | {_fmt(r['time_to_1e-4_clean_s'])} | "
               f"{_fmt(r['steps_to_1e-4'])} |")
     print()
     print(f"{lm['label']} (the fastest LM to 1e-4): {lm['steps_to_1e-4']} steps and "
-          f"{_fmt(lm['time_to_1e-4_s'])} s to 1e-4 (targets <= 15 steps, < 1 s); "
+          f"{_fmt(lm['time_to_1e-4_clean_s'])} s to 1e-4 (targets <= 15 steps, < 1 s); "
           f"best Adam ({best_adam['label']}) / LM time to 1e-3: "
           f"{_fmt(ratio, 1)}x ({ratio_kind}; target >= 20x); all met: {targets['met']}")
     print(f"load average during the run: {os.getloadavg()}; results in {a.out}")

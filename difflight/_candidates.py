@@ -12,7 +12,8 @@ materialised (pixels, M) array followed by `top_k` costs tens of nanoseconds per
   GL_LESS on the window depth interpolated linearly in screen space, against the cleared
   depth 1; ties keep the earlier face (draw order). A sample exists only where `z_w >= 0`
   (the near plane clips per fragment).
-- soft: the K largest selection keys, kept sorted by insertion. The key estimates the
+- soft: the K largest selection keys, kept sorted by insertion (packed with the face's
+  position in the tile list into one int32, see `tile_candidates`). The key estimates the
   softmax logit `log D + z_n / gamma` of `_raster.py` as `min(0, s|s| / sigma) + (1 - z) /
   gamma`, `s` the signed distance to the nearest edge *line* (exact inside, a lower bound of
   the distance outside), so the kept candidates are those with the largest weights. A face
@@ -74,6 +75,15 @@ def n_candidates(settings) -> int:
     return 1 if settings.mode == "hard" else settings.candidates
 
 
+def _sortable(key):
+    """float32 -> int32 with the same order (the usual sign-magnitude flip)."""
+    b = jax.lax.bitcast_convert_type(key.astype(jnp.float32), jnp.int32)
+    return jnp.where(b < 0, b ^ 0x7FFFFFFF, b)
+
+
+_NONE = -(2 ** 31)  # int32 min: "no candidate" in the packed soft keys
+
+
 def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, tiles_xy,
                     margin):
     """Per sample, the K best candidate faces, by scans over the tiles' face lists.
@@ -85,11 +95,14 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
       ties keep the earlier face, as GL's draw order does);
     - soft: the K largest selection keys `min(0, s |s| / sigma) + (1 - z) / gamma`, an
       estimate of the softmax logit `log D + z_n / gamma` (`s` the signed distance to the
-      nearest edge line, output pixels), kept sorted by insertion; a face qualifies within
-      the margin distance of the triangle.
+      nearest edge line, output pixels); a face qualifies within the margin distance of the
+      triangle. The key (float32, mapped to an order-preserving int32) carries the round
+      index in its low `ceil(log2 M)` bits (ties then keep the earlier face), so one int32
+      per slot holds key and face, and inserting into the sorted K slots is one `min` and one
+      `max` per slot: `new_0 = max(x, k_0)`, `new_j = max(min(x, k_{j-1}), k_j)`.
 
     Tiles are sorted by face count (descending) so that the rounds of each phase run over a
-    prefix of them only (see `_phases`).
+    prefix of them only (see `_binning._phases`).
     """
     r = scene.raster
     S, T = r.samples, r.tile
@@ -98,7 +111,9 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
     soft = r.mode == "soft"
     K = n_candidates(r)
     dtype = table[0].dtype
-    n_tiles = tile_faces.shape[0]
+    M = tile_faces.shape[1]
+    bits = max(1, int(M - 1).bit_length())
+    low = (1 << bits) - 1
     order = jnp.argsort(-tile_counts, stable=True).astype(jnp.int32)
     tf = tile_faces[order]
     jj = jnp.tile(jnp.arange(T), T)
@@ -120,7 +135,8 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
         inv_gam = 1.0 / jnp.maximum(jnp.asarray(r.gamma, dtype), tiny)
 
     def make_step(X, Y):
-        def step(carry, ids):
+        def step(carry, xs):
+            ids, m = xs
             d = fetch(ids)
             inside = ((ids >= 0) & (d[19] > 0))[:, None]
             es = []
@@ -147,34 +163,30 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
                           / jnp.where(good, tot, 1.0), (z0 + z1 + z2) / 3.0)
             inside = inside & (sd >= -margin) & (z >= 0) & (z < 1)
             key = jnp.minimum(sd * jnp.abs(sd) * inv_sig, 0.0) + (1.0 - z) * inv_gam
-            key = jnp.where(inside, key, -jnp.inf)
-            keys, faces = carry
-            fid = jnp.broadcast_to(ids[:, None], key.shape)
-            new_k, new_f = [], []
-            for j in range(K):
-                above = key > keys[j]
-                if j == 0:
-                    new_k.append(jnp.where(above, key, keys[0]))
-                    new_f.append(jnp.where(above, fid, faces[0]))
-                else:
-                    prev = key > keys[j - 1]
-                    new_k.append(jnp.where(above, jnp.where(prev, keys[j - 1], key), keys[j]))
-                    new_f.append(jnp.where(above, jnp.where(prev, faces[j - 1], fid), faces[j]))
-            return (tuple(new_k), tuple(new_f)), None
+            x = jnp.where(inside, (_sortable(key) & ~low) | (low - m), _NONE)
+            new = [jnp.maximum(x, carry[0])]
+            for j in range(1, K):
+                new.append(jnp.maximum(jnp.minimum(x, carry[j - 1]), carry[j]))
+            return tuple(new), None
         return step
 
     shape = X_all.shape
     if soft:
-        state = (tuple(jnp.full(shape, -jnp.inf, dtype) for _ in range(K)),
-                 tuple(jnp.full(shape, -1, jnp.int32) for _ in range(K)))
+        state = tuple(jnp.full(shape, _NONE, jnp.int32) for _ in range(K))
     else:
         state = (jnp.ones(shape, dtype), jnp.full(shape, -1, jnp.int32))
     for lo, hi, n in plan_.phases:
         sub = jax.tree_util.tree_map(lambda a, n=n: a[:n], state)
-        sub, _ = jax.lax.scan(make_step(X_all[:n], Y_all[:n]), sub, tf[:n, lo:hi].T)
+        xs = (tf[:n, lo:hi].T, jnp.arange(lo, hi, dtype=jnp.int32))
+        sub, _ = jax.lax.scan(make_step(X_all[:n], Y_all[:n]), sub, xs)
         state = jax.tree_util.tree_map(lambda a, b, n=n: a.at[:n].set(b), state, sub)
-    faces = state[1] if soft else (state[1],)
-    out = jnp.stack(faces, axis=-1)
+    if soft:
+        keys = jnp.stack(state, axis=-1)                         # (n_tiles, T*T, K)
+        slot = low - (keys & low)
+        face = jnp.take_along_axis(tf[:, None, :], jnp.minimum(slot, M - 1), axis=-1)
+        out = jnp.where(keys != _NONE, face, -1)
+    else:
+        out = state[1][..., None]
     out = jnp.zeros_like(out).at[order].set(out)       # back to raster order of tiles
     out = out.reshape(nty, ntx, T, T, K).transpose(0, 2, 1, 3, 4)
     out = out.reshape(nty * T, ntx * T, K)

@@ -55,7 +55,7 @@ def select(face_flat, n: int | None):
     (index `N0`), so `scatter` drops them."""
     total = face_flat.shape[0]
     filled = face_flat >= 0
-    if n is None:
+    if n is None or n >= total:       # every slot, in order (slot i is sample i // K)
         return jnp.arange(total, dtype=jnp.int32), filled
     idx = jnp.nonzero(filled, size=n, fill_value=total)[0].astype(jnp.int32)
     return idx, idx < total

@@ -9,6 +9,9 @@ For an eye-space point `V` with unit normal `n`, material `m` and lights `i`::
     c = clamp(c, 0, 1);  alpha = d_m.alpha
 
 Each term is computed only where the static `ShadeEffects` says the scene calls for it.
+Internally vectors are kept as separate x, y, z arrays (see `_split`) and lights with equal
+effects are summed by a scan (see `_group_contribution`): both measured to be many times faster
+on XLA:CPU than packed (..., 3) arrays and a vmap over lights (benchmarks/bench_shade.py).
 """
 
 from __future__ import annotations
@@ -25,8 +28,8 @@ from ._numerics import (
     float_dtype,
     positive_part,
     safe_divide,
-    safe_norm,
-    safe_normalize,
+    safe_norm3,
+    safe_normalize3,
     safe_pow,
     tiny,
 )
@@ -35,9 +38,23 @@ from ._tracing import count_trace
 
 __all__ = ["shade_points", "shade", "select_material", "light_contribution"]
 
+Vec3 = tuple[Array, Array, Array]
+
+
 def _cast(tree, dtype):
     return jax.tree_util.tree_map(
         lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, tree)
+
+
+def _split(a: Array) -> Vec3:
+    """(..., 3) -> three (...) arrays: the lighting works on components (XLA:CPU is many times
+    faster on separate x, y, z arrays than on packed (..., 3) ones, whose size-3 reductions
+    it does not vectorise)."""
+    return a[..., 0], a[..., 1], a[..., 2]
+
+
+def _dot(a: Vec3, b: Vec3) -> Array:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 def select_material(front_facing: ArrayLike, front: Material, back: Material) -> Material:
@@ -48,77 +65,125 @@ def select_material(front_facing: ArrayLike, front: Material, back: Material) ->
     return Material(**colors, shininess=jnp.where(ff, front.shininess, back.shininess))
 
 
-def _spot_factor(le: LightEffects, light: Light, L: Array, softness: float) -> Array:
+def _spot_factor(light: Light, L: Vec3, softness: float) -> Array:
     """`max(-L . D, 0)^exponent` inside the cone `-L . D >= cos(cutoff)`, 0 outside, 1 at 180.
 
-    Mirrors glLightf(GL_LIGHTi, GL_SPOT_CUTOFF / GL_SPOT_EXPONENT, ...) and GL_SPOT_DIRECTION.
+    Mirrors glLightf(GL_LIGHTi, GL_SPOT_CUTOFF / GL_SPOT_EXPONENT, ...) and GL_SPOT_DIRECTION
+    (normalised, as GL keeps it).
     """
-    D = safe_normalize(light.spot_direction)
-    cos_a = -jnp.sum(L * D, axis=-1)
-    cut = light.spot_cutoff
+    D = safe_normalize3(_split(light.spot_direction))
+    cos_a = -_dot(L, D)
+    # Per light (not per point): cutoff 180 becomes a cone that holds every direction
+    # (cos_a >= -2) with exponent 0 (max(cos_a, 0)^0 = 1), so the spot factor is exactly 1.
     # cos(90 deg) is 6e-17 in floating point; GL's cone of 90 degrees includes cos_a = 0.
-    cos_cut = jnp.where(cut == 90, 0.0, jnp.cos(jnp.deg2rad(cut)))
-    inner = safe_pow(positive_part(cos_a), light.spot_exponent)
+    cut = light.spot_cutoff
+    omni = cut == 180
+    cos_cut = jnp.where(omni, -2.0, jnp.where(cut == 90, 0.0, jnp.cos(jnp.deg2rad(cut))))
+    exponent = jnp.where(omni, 0.0, light.spot_exponent)
+    inner = safe_pow(positive_part(cos_a), exponent)
     if softness > 0:
-        cone = jax.nn.sigmoid((cos_a - cos_cut) / softness)
+        cone = jnp.where(omni, 1.0, jax.nn.sigmoid((cos_a - cos_cut) / softness))
     else:
         cone = (cos_a >= cos_cut).astype(cos_a.dtype)
-    spot = inner * cone
-    return jnp.where(cut == 180, 1.0, spot)
+    return inner * cone
 
 
-def light_contribution(le: LightEffects, light: Light, V: Array, n: Array, E: Array,
-                       m: Material, effects: ShadeEffects) -> Float[Array, "... 3"]:
-    """RGB of one light at each point: `att * spot * (ambient + diffuse + specular)`."""
+def light_contribution(le: LightEffects, light: Light, V: Vec3, n: Vec3, E: Vec3 | None,
+                       m: Material, effects: ShadeEffects) -> Vec3:
+    """(R, G, B) of one light at each point: `att * spot * (ambient + diffuse + specular)`.
+
+    `V`, `n`: the points and unit normals as (x, y, z) component arrays; `E` the unit eye
+    direction likewise, or None for GL's infinite viewer (0, 0, 1).
+    """
     p = light.position
-    xyz, w = p[..., :3], p[..., 3]
+    xyz, w = _split(p[..., :3]), p[..., 3]
     if le.kind == "directional":
-        L = jnp.broadcast_to(safe_normalize(xyz), V.shape)
+        L = safe_normalize3(xyz)
         is_dir = None
     else:
-        to_light = safe_divide(xyz, w[..., None]) - V
-        L_pos = safe_normalize(to_light)
+        to_light = tuple(safe_divide(c, w) - v for c, v in zip(xyz, V))
+        L = safe_normalize3(to_light)
         if le.kind == "general":
             is_dir = w == 0
-            L = jnp.where(is_dir[..., None], safe_normalize(xyz), L_pos)
+            L_dir = safe_normalize3(xyz)
+            L = tuple(jnp.where(is_dir, a, b) for a, b in zip(L_dir, L))
         else:
             is_dir = None
-            L = L_pos
 
     factor = None
     if le.attenuation:
-        d = safe_norm(to_light)
+        d = safe_norm3(to_light)
         den = (light.constant_attenuation + light.linear_attenuation * d
                + light.quadratic_attenuation * d * d)
         # GL divides by zero (k_c = 0 at the light, or all three factors 0): the light is
         # infinitely bright and the clamp makes it 1. The fallback keeps that limit, finite.
-        att = safe_divide(1.0, den, fallback=1.0 / tiny(V.dtype))
+        att = safe_divide(1.0, den, fallback=1.0 / tiny(d.dtype))
         if is_dir is not None:
             att = jnp.where(is_dir, 1.0, att)
         factor = att
     if le.spot:
-        spot = _spot_factor(le, light, L, effects.spot_softness)
+        spot = _spot_factor(light, L, effects.spot_softness)
         factor = spot if factor is None else factor * spot
 
-    rgb = jnp.zeros(V.shape[:-1] + (3,), V.dtype)
+    terms = []
     if le.ambient:
-        rgb = rgb + m.ambient[..., :3] * light.ambient[..., :3]
-    ndl = jnp.sum(n * L, axis=-1)
+        terms.append((m.ambient, light.ambient, None))
+    ndl = _dot(n, L)
     if le.diffuse:
-        rgb = rgb + positive_part(ndl)[..., None] * m.diffuse[..., :3] * light.diffuse[..., :3]
+        terms.append((m.diffuse, light.diffuse, positive_part(ndl)))
     if le.specular:
         if effects.specular_model == "phong":
-            R = 2.0 * ndl[..., None] * n - L
-            x = positive_part(jnp.sum(R * E, axis=-1))
+            R = tuple(2.0 * ndl * nc - lc for nc, lc in zip(n, L))
+            x = R[2] if E is None else _dot(R, E)
         else:
-            H = safe_normalize(L + E)
-            x = positive_part(jnp.sum(n * H, axis=-1))
+            H = safe_normalize3((L[0], L[1], L[2] + 1.0) if E is None else
+                                tuple(a + b for a, b in zip(L, E)))
+            x = _dot(n, H)
         # f_i: no highlight on a side facing away from the light.
-        s = jnp.where(ndl > 0, safe_pow(x, m.shininess), 0.0)
-        rgb = rgb + s[..., None] * m.specular[..., :3] * light.specular[..., :3]
-    if factor is not None:
-        rgb = rgb * factor[..., None]
-    return rgb
+        s = jnp.where(ndl > 0, safe_pow(positive_part(x), m.shininess), 0.0)
+        terms.append((m.specular, light.specular, s))
+    # Per point, each term's scalar weight with att * spot folded in; the channels share them.
+    weights = []
+    for _, _, weight in terms:
+        if weight is None:
+            weight = factor
+        elif factor is not None:
+            weight = weight * factor
+        weights.append(weight)
+    rgb = []
+    for c in range(3):
+        total = 0.0
+        for (mat, lit, _), weight in zip(terms, weights):
+            k = mat[..., c] * lit[..., c]
+            total = total + (k if weight is None else weight * k)
+        rgb.append(total)
+    return tuple(rgb)
+
+
+def _group_contribution(le, group, V, n, E, m, effects) -> Vec3:
+    """The summed (R, G, B) of lights with equal effects.
+
+    Two or more lights are stacked and summed by a `lax.scan` over them, its body
+    rematerialised (`jax.checkpoint`) for the backward pass. Measured on XLA:CPU (200k points,
+    8 attenuated spot lights with specular, float32): forward 33 ms and gradient 129 ms of CPU
+    time, against 367 / 853 ms for a `vmap` over packed (..., 3) vectors, and against 300 /
+    200 ms with the lights unrolled, where XLA fuses every light into the output's
+    concatenation and stops vectorising beyond about 6 spot lights. The scan also keeps the
+    compile time independent of the number of lights.
+    """
+    if len(group) == 1:
+        return light_contribution(le, group[0], V, n, E, m, effects)
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *group)
+
+    def one(light):
+        return light_contribution(le, light, V, n, E, m, effects)
+
+    @jax.checkpoint
+    def body(acc, light):
+        return tuple(a + b for a, b in zip(acc, one(light))), None
+
+    init = tuple(jnp.zeros(o.shape, o.dtype) for o in jax.eval_shape(one, group[0]))
+    return jax.lax.scan(body, init, stacked)[0]
 
 
 def shade(effects: ShadeEffects, positions: Float[Array, "... 3"], normals: Float[Array, "... 3"],
@@ -131,35 +196,32 @@ def shade(effects: ShadeEffects, positions: Float[Array, "... 3"], normals: Floa
     lighting, points where `front_facing` is False use `back_material` and `-n`.
     """
     dtype = float_dtype(positions, normals)
-    V = jnp.asarray(positions, dtype)
-    n = safe_normalize(jnp.asarray(normals, dtype))
+    V = _split(jnp.asarray(positions, dtype))
+    n = safe_normalize3(_split(jnp.asarray(normals, dtype)))
     material, lights, light_model = _cast((material, tuple(lights), light_model), dtype)
     if front_facing is not None and effects.two_side:
         ff = jnp.asarray(front_facing)
         if back_material is not None:
             material = select_material(ff, material, _cast(back_material, dtype))
-        n = jnp.where(ff[..., None], n, -n)
+        n = tuple(jnp.where(ff, c, -c) for c in n)
 
-    if effects.local_viewer:
-        E = safe_normalize(-V)
-    else:
-        E = jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], dtype), V.shape)
+    E = safe_normalize3(tuple(-c for c in V)) if effects.local_viewer else None
 
-    rgb = jnp.zeros(V.shape[:-1] + (3,), dtype)
-    if effects.emission:
-        rgb = rgb + material.emission[..., :3]
-    if effects.global_ambient:
-        rgb = rgb + material.ambient[..., :3] * light_model.ambient[..., :3]
+    rgb = [0.0, 0.0, 0.0]
+    for c in range(3):
+        if effects.emission:
+            rgb[c] = rgb[c] + material.emission[..., c]
+        if effects.global_ambient:
+            rgb[c] = rgb[c] + material.ambient[..., c] * light_model.ambient[..., c]
     for le, idx in effects.light_groups():
-        if len(idx) == 1:
-            rgb = rgb + light_contribution(le, lights[idx[0]], V, n, E, material, effects)
-        else:
-            stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[lights[i] for i in idx])
-            per = jax.vmap(lambda li: light_contribution(le, li, V, n, E, material, effects))
-            rgb = rgb + jnp.sum(per(stacked), axis=0)
-    rgb = jnp.clip(rgb, 0.0, 1.0)
-    alpha = jnp.broadcast_to(material.diffuse[..., 3], rgb.shape[:-1])
-    return jnp.concatenate([rgb, alpha[..., None]], axis=-1)
+        group = _group_contribution(le, [lights[i] for i in idx], V, n, E, material, effects)
+        rgb = [a + b for a, b in zip(rgb, group)]
+    alpha = material.diffuse[..., 3]
+    shape = jnp.broadcast_shapes(*(jnp.shape(c) for c in (*V, *n, alpha)),
+                                 *(jnp.shape(c) for c in rgb))
+    out = [jnp.broadcast_to(jnp.clip(jnp.asarray(c, dtype), 0.0, 1.0), shape) for c in rgb]
+    out.append(jnp.broadcast_to(alpha, shape))
+    return jnp.stack(out, axis=-1)
 
 
 @eqx.filter_jit

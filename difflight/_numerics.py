@@ -28,6 +28,8 @@ __all__ = [
     "positive_part",
     "float_dtype",
     "safe_atan2",
+    "safe_norm3",
+    "safe_normalize3",
 ]
 
 
@@ -140,3 +142,31 @@ def safe_atan2(y: ArrayLike, x: ArrayLike) -> Array:
     safe_scale = jax.lax.stop_gradient(jnp.where(ok, scale, 1.0))
     ys, xs = jnp.where(ok, y / safe_scale, 0.0), jnp.where(ok, x / safe_scale, 1.0)
     return jnp.where(ok, jnp.arctan2(ys, xs), 0.0)
+
+
+def _scaled3(v):
+    """(v / s, s, ok) with s = max |component| held constant for the gradient (see safe_norm)."""
+    x, y, z = (jnp.asarray(c) for c in v)
+    scale = jax.lax.stop_gradient(jnp.maximum(jnp.maximum(jnp.abs(x), jnp.abs(y)), jnp.abs(z)))
+    ok = scale > tiny(float_dtype(x, y, z))
+    inv = 1.0 / jnp.where(ok, scale, 1.0)
+    return (x * inv, y * inv, z * inv), scale, ok
+
+
+def safe_norm3(v) -> Array:
+    """`safe_norm` of a vector given as its three component arrays `(x, y, z)`."""
+    u, scale, ok = _scaled3(v)
+    n2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
+    return jnp.where(ok, scale * jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+
+
+def safe_normalize3(v):
+    """`safe_normalize` of a vector given as its three component arrays; returns a tuple.
+
+    (Separate components instead of a packed (..., 3) array: XLA:CPU vectorises the
+    arithmetic across points instead of reducing over a length-3 minor axis.)
+    """
+    u, _, ok = _scaled3(v)
+    n2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2]
+    r = jnp.where(ok, 1.0 / jnp.sqrt(jnp.where(ok, n2, 1.0)), 0.0)
+    return u[0] * r, u[1] * r, u[2] * r

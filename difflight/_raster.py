@@ -77,6 +77,9 @@ class Fragments(eqx.Module):
     - `background`: (HS, WS) weight of the background; `weight.sum(-1) + background == 1`.
     - `coverage`: (HS, WS) alpha (soft: `1 - prod_k (1 - D_k)`; hard: 0 or 1).
     - `front_facing`: (HS, WS, K) bool, the candidate's facing (glFrontFace).
+    - `slots`: (n,) int32 flat indices (into `face.reshape(-1)`) of the filled candidate slots,
+      padded with `face.size`; shading works on these only (`_compact.py`). All slots when the
+      visibility was traced.
     - `face_offsets`: static, the first global face index of each object (and the total).
     - `samples`: static S.
     """
@@ -87,6 +90,7 @@ class Fragments(eqx.Module):
     background: Float[Array, "HS WS"]
     coverage: Float[Array, "HS WS"]
     front_facing: Bool[Array, "HS WS K"]
+    slots: Int[Array, " n"]
     face_offsets: tuple[int, ...] = eqx.field(static=True)
     samples: int = eqx.field(static=True)
 
@@ -177,7 +181,7 @@ def _pixel_quantities(scene, fs, face, n_slots):
     has = face >= 0
     if r.mode == "hard":
         first = has[..., 0].astype(dtype)
-        return bary, first[..., None], 1.0 - first, first, front
+        return idx, bary, first[..., None], 1.0 - first, first, front
     logit = scatter(jnp.where(ok, logit, 0.0), idx, N0).reshape(HS, WS, K)
     log_1md = scatter(jnp.where(ok, log_1md, 0.0), idx, N0).reshape(HS, WS, K)
     gamma = jnp.asarray(r.gamma, dtype)
@@ -188,7 +192,7 @@ def _pixel_quantities(scene, fs, face, n_slots):
     ex_bg = jnp.exp(bg - mx[..., 0])
     den = jnp.sum(ex, axis=-1) + ex_bg
     coverage = -jnp.expm1(jnp.sum(jnp.where(has, log_1md, 0.0), axis=-1))
-    return bary, ex / den[..., None], ex_bg / den, coverage, front
+    return idx, bary, ex / den[..., None], ex_bg / den, coverage, front
 
 
 # --- entry points ----------------------------------------------------------------------------
@@ -219,9 +223,9 @@ def _interpolate(scene, face, n_slots) -> Fragments:
     count_trace("interpolate")
     clip, faces, offsets = clip_vertices(scene)
     fs = face_setup(scene, clip, faces)
-    bary, weight, background, coverage, front = _pixel_quantities(scene, fs, face, n_slots)
+    idx, bary, weight, background, coverage, front = _pixel_quantities(scene, fs, face, n_slots)
     return Fragments(face=face, bary=bary, weight=weight, background=background,
-                     coverage=coverage, front_facing=front, face_offsets=offsets,
+                     coverage=coverage, front_facing=front, slots=idx, face_offsets=offsets,
                      samples=scene.raster.samples)
 
 

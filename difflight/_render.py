@@ -18,7 +18,6 @@ from collections.abc import Collection
 import equinox as eqx
 from jaxtyping import Array, Float
 
-from ._compact import capacity
 from ._effects import ShadeEffects, shade_effects
 from ._raster import Fragments, rasterize
 from ._shading import composite
@@ -77,9 +76,9 @@ def scene_effects(scene, free: Collection[str] = ()) -> tuple[ShadeEffects, ...]
 
 
 @eqx.filter_jit
-def _shade_compiled(scene, fragments: Fragments, effects, n_slots):
+def _shade_compiled(scene, fragments: Fragments, effects):
     count_trace("shade_fragments")
-    return composite(scene, fragments, effects, n_slots)
+    return composite(scene, fragments, effects)
 
 
 def _check_effects(scene, effects):
@@ -110,8 +109,7 @@ def shade_fragments(scene, fragments: Fragments, *,
         raise ValueError(f"fragments have {len(fragments.face_offsets) - 1} objects, the scene "
                          f"{len(scene.objects)}; rasterize this scene")
     effects = scene_effects(scene) if effects is None else _check_effects(scene, effects)
-    n_slots = capacity(fragments.face, ("shade", fragments.face.shape))
-    return _shade_compiled(scene, fragments, effects, n_slots)
+    return _shade_compiled(scene, fragments, effects)
 
 
 def render(scene, *, effects: tuple[ShadeEffects, ...] | None = None) -> Float[Array, "H W 4"]:

@@ -62,15 +62,19 @@ class Object(eqx.Module):
 class RasterSettings(eqx.Module):
     """How triangles become pixels.
 
-    - `mode`: "soft" (SoftRas-style coverage `sigmoid(-d / sigma)` and a softmax over depth with
-      temperature `gamma`) or "hard" (GL's rules: pixel centres, GL_LESS, the sigma -> 0 limit).
-    - `sigma`, `gamma`: the soft rasteriser's edge width (in pixels squared, as SoftRas) and
-      depth temperature.
+    - `mode`: "soft" (SoftRas-style coverage `sigmoid(+-d^2 / sigma)` and a softmax over depth
+      with temperature `gamma`) or "hard" (GL's rules: pixel centres, GL_LESS, the sigma -> 0
+      limit).
+    - `sigma`: the soft edge width, in *output pixels squared* (`d` is the distance from a pixel
+      centre to the triangle in output pixels); about 0.5 to 2 gives silhouette gradients over
+      a pixel or two, 1e-4 is practically hard. `gamma`: the depth temperature, in units of
+      the normalised inverse depth `1 - z_window` (0 at the far plane, 1 at the near one).
     - `samples`: n for n x n supersampling per pixel.
     - `cull`: glCullFace mode, or "none" (GL_CULL_FACE disabled, GL's default).
     - `front_face`: glFrontFace, "ccw" (GL's default) or "cw".
     - `candidates`: K, the nearest triangles kept per pixel.
-    - `tile`: the side, in pixels, of the screen tiles faces are binned into.
+    - `tile`: the side, in (supersampled) pixels, of the screen tiles faces are binned into
+      (8 was fastest on XLA:CPU for torus-256, see benchmarks/bench_render.py).
     - `faces_per_tile`, `tile_pairs`: static binning capacities (faces kept per tile, (tile,
       face) pairs). None (default): exact from the concrete geometry, or a fallback inside a
       user's `jit`; see `difflight.raster_plan`.
@@ -83,7 +87,7 @@ class RasterSettings(eqx.Module):
     cull: str = eqx.field(default="none", static=True)
     front_face: str = eqx.field(default="ccw", static=True)
     candidates: int = eqx.field(default=8, static=True)
-    tile: int = eqx.field(default=16, static=True)
+    tile: int = eqx.field(default=8, static=True)
     faces_per_tile: int | None = eqx.field(default=None, static=True)
     tile_pairs: int | None = eqx.field(default=None, static=True)
 

@@ -29,7 +29,6 @@ from ._camera import transform_lights
 from ._effects import ShadeEffects
 from ._lighting import shade
 from ._normals import face_normals, vertex_normals
-from ._compact import select
 from ._raster import Fragments
 
 __all__ = ["eye_geometry", "shade_object", "composite"]
@@ -106,21 +105,21 @@ def shade_object(scene, obj, effects: ShadeEffects, lights, lf, bary, ff
                  front_facing=ff)
 
 
-def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
-              n_slots: int | None = None) -> Array:
+def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...]) -> Array:
     """The (H, W, 4) image: weighted colours over the background, box-filtered, row 0 on top.
 
-    Only the filled candidate slots are shaded (`n_slots` of them; None: all, see
-    `_compact.py`); their weighted colours are summed into their samples with a scatter-add.
+    Only the filled candidate slots `fragments.slots` are shaded (see `_compact.py`); their
+    weighted colours are summed into their samples with a scatter-add.
     """
     lights = transform_lights(scene.lights, scene.camera.view, scene.light_space)
     dtype = fragments.bary.dtype
     HS, WS, K = fragments.face.shape
     N0 = HS * WS * K
     face = fragments.face.reshape(-1)
-    idx, ok = select(face, n_slots)
+    idx = fragments.slots
     safe = jnp.minimum(idx, N0 - 1)
     f = face[safe]
+    ok = (idx < N0) & (f >= 0)
     bary = fragments.bary.reshape(-1, 3)[safe]
     ff = fragments.front_facing.reshape(-1)[safe]
     w = jnp.where(ok, fragments.weight.reshape(-1)[safe], 0.0)
@@ -132,7 +131,7 @@ def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
         col = shade_object(scene, obj, eff, lights, lf, bary, ff)
         rgb = rgb + jnp.where(mask[:, None], col[:, :3].astype(dtype), 0.0)
     contrib = w[:, None] * rgb
-    if n_slots is None:
+    if idx.shape[0] == N0:          # dense (traced visibility): slot i is sample i // K
         out = jnp.sum(contrib.reshape(HS, WS, K, 3), axis=2)
     else:
         out = jnp.zeros((HS * WS, 3), dtype).at[idx // K].add(contrib, mode="drop")

@@ -2,14 +2,20 @@
 
 Each batch item is one fit (its own targets, masks, weights, and optionally its own start
 scene); all items share the structure (free paths, effects, image sizes), so one program is
-compiled for the whole batch: `jax.vmap` of the single fit (solver loop included; a finished
-item idles until the last one stops). With several local devices the batch axis is sharded
-over all of them with `jax.sharding.NamedSharding(Mesh(devices, ("batch",)), P("batch"))`
-(the batch padded to a multiple of the device count); shared inputs (cached fragments, the
-common scene) are replicated. The program is `shard_map`-ped over the batch axis, so each
-device runs its own solver loop on its slice and stops when its items are done: no
-collective is needed inside the loop (under automatic SPMD partitioning the data-dependent
-loop predicate deadlocked on forced host devices). The same code runs on one CPU, many GPUs, or
+built for the whole batch: `jax.vmap` of the single fit (solver loop included; a finished
+item idles until the last one of its slice stops).
+
+**Devices.** The batch (padded to a multiple of the device count) is split into one slice per
+local device; each device gets its slice and one copy of the shared inputs (cached fragments,
+the common scene), runs the vmapped program on its own (on accelerators the programs are
+dispatched asynchronously, so all devices work at once; CPU devices, which share the host's
+cores, run one after the other) and the outputs are assembled into one
+`jax.Array` sharded over `NamedSharding(Mesh(devices, ("batch",)), P("batch"))`. No collective
+runs inside the solver loop, so a device whose items converge stops early. (A single
+SPMD-partitioned program was tried first: with replicated operands inside the solver loop
+XLA's partitioned program deadlocked on CPU devices, and `shard_map`/`pmap` fail in lineax,
+which compares abstract shapes that carry the manual mesh.) The per-device programs are
+compiled in parallel threads; the same code runs on one CPU, many GPUs, or
 `XLA_FLAGS=--xla_force_host_platform_device_count=N`.
 """
 
@@ -18,11 +24,12 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding
+from jax.sharding import Mesh, NamedSharding, SingleDeviceSharding
 from jax.sharding import PartitionSpec as P
 
 from difflight._tracing import count_trace
@@ -30,7 +37,6 @@ from difflight._tracing import count_trace
 from ._fit import (
     RMS_TOL,
     Config,
-    _block,
     _targets_list,
     build_result,
     prepare,
@@ -51,8 +57,8 @@ class BatchFitResult:
 
     `compile_time` and `solve_time` are for the whole batch (each item's own fields repeat
     them); `devices` is the number of devices the batch was spread over, `sharding` the
-    batch axis' `NamedSharding` (None on one device), `output_devices` the devices the
-    compiled program's outputs lived on.
+    batch axis' `NamedSharding`, `output_devices` the number of devices the fitted values
+    (assembled as one sharded array) live on.
     """
 
     results: list[FitResult]
@@ -83,33 +89,43 @@ class BatchFitResult:
                 f"{self.compile_time:.3f} s, solve {self.solve_time:.3f} s")
 
 
-def _spread(f, mesh):
-    """`f(shared, batched)` run per device on its slice of the batch (`shard_map`): each device
-    loops until its own items are done, with no collective inside the solver loop."""
-    if mesh is None:
-        return f
-    return jax.shard_map(f, mesh=mesh, in_specs=(P(), P("batch")), out_specs=P("batch"),
-                         check_vma=False)
-
-
 def _batch_solve_program(tree):
     count_trace("fit_batch")
-    st, cfg, solver, shared, batched, mesh = tree
-
-    def local(sh, bt):
-        return jax.vmap(lambda b: solve_core(st, cfg, solver, {**sh, **b["data"]}, b["z0"]))(bt)
-
-    return _spread(local, mesh)(shared, batched)
+    st, cfg, solver, shared, batched = tree
+    return jax.vmap(lambda b: solve_core(st, cfg, solver, {**shared, **b["data"]}, b["z0"]))(
+        batched)
 
 
 def _batch_warm_program(tree):
     count_trace("fit_batch_warm_start")
-    st, grid, shared, batched, mesh = tree
+    st, grid, shared, batched = tree
+    return jax.vmap(lambda b: warm_core(st, grid, {**shared, **b["data"]}, b["z0"])[0])(batched)
 
-    def local(sh, bt):
-        return jax.vmap(lambda b: warm_core(st, grid, {**sh, **b["data"]}, b["z0"])[0])(bt)
 
-    return _spread(local, mesh)(shared, batched)
+def _compile_on_devices(name, program, trees):
+    """Executables of `program` for each device's inputs (compiled in threads: XLA compiles
+    release the GIL), and the compile seconds (wall; 0 when all came from the cache)."""
+    t0 = time.perf_counter()
+    if len(trees) == 1:
+        exes = [compiled(name, program, trees[0])]
+    else:
+        with ThreadPoolExecutor(len(trees)) as pool:
+            exes = list(pool.map(lambda t: compiled(name, program, t), trees))
+    seconds = (time.perf_counter() - t0) if any(c > 0 for _, c in exes) else 0.0
+    return [e for e, _ in exes], seconds
+
+
+def _run_on_devices(exes, trees, devices):
+    """Run every device's slice and wait.
+
+    On accelerators the slices are dispatched asynchronously, so all devices work at once. CPU
+    "devices" share the host's cores and thread pool: there each slice runs after the other
+    (running the programs concurrently on two forced host devices of a 2-core machine
+    deadlocked XLA:CPU's thread pool).
+    """
+    if all(d.platform == "cpu" for d in devices):
+        return [jax.block_until_ready(exe(t)) for exe, t in zip(exes, trees, strict=True)]
+    return jax.block_until_ready([exe(t) for exe, t in zip(exes, trees, strict=True)])
 
 
 def _stack(trees):
@@ -119,6 +135,16 @@ def _stack(trees):
 def _place(tree, sharding):
     return jax.tree_util.tree_map(
         lambda x: jax.device_put(x, sharding) if isinstance(x, jax.Array) else x, tree)
+
+
+def _slice(tree, start, stop):
+    return jax.tree_util.tree_map(lambda x: x[start:stop], tree)
+
+
+def _gather(arrays, sharding):
+    """Per-device outputs (batch slices) as one array sharded over the batch axis."""
+    shape = (sum(a.shape[0] for a in arrays),) + arrays[0].shape[1:]
+    return jax.make_array_from_single_device_arrays(shape, sharding, arrays)
 
 
 def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="lm", *,
@@ -177,44 +203,45 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
 
     devices = list(jax.local_devices() if devices is None else devices)
     n_dev = len(devices)
-    sharding = mesh = None
-    if n_dev > 1:
-        pad = (-B) % n_dev
-        if pad:
-            batched = jax.tree_util.tree_map(
-                lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), batched)
-        mesh = Mesh(np.asarray(devices), ("batch",))
-        sharding = NamedSharding(mesh, P("batch"))
-        batched = _place(batched, sharding)
-        shared = _place(shared, NamedSharding(mesh, P()))
+    pad = (-B) % n_dev
+    if pad:
+        batched = jax.tree_util.tree_map(
+            lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]), batched)
+    per = (B + pad) // n_dev
+    shared_on = [_place(shared, SingleDeviceSharding(d)) for d in devices]
+    batched_on = [_place(_slice(batched, i * per, (i + 1) * per), SingleDeviceSharding(d))
+                  for i, d in enumerate(devices)]
 
     compile_time = warm_time = 0.0
+    grid = warm_start is True or warm_start == "grid"
     if warm_start:
-        tree = (st, warm_start is True or warm_start == "grid", shared, batched, mesh)
-        exe, c = compiled("fit_batch_warm_start", _batch_warm_program, tree)
+        trees = [(st, grid, shared_on[i], batched_on[i]) for i in range(n_dev)]
+        exes, c = _compile_on_devices("fit_batch_warm_start", _batch_warm_program, trees)
         compile_time += c
         t0 = time.perf_counter()
-        z0 = jax.block_until_ready(exe(tree))
+        z0s = _run_on_devices(exes, trees, devices)
         warm_time = time.perf_counter() - t0
-        batched = dict(batched, z0=z0)
+        batched_on = [dict(b, z0=z) for b, z in zip(batched_on, z0s, strict=True)]
     cfg = Config(history=history_size(max_steps), least_squares=is_least_squares(opt),
                  progress=progress is not None, uncertainty=uncertainty)
-    shared = dict(shared, max_steps=jnp.asarray(max_steps, jnp.int32))
-    if sharding is not None:
-        shared = _place(shared, NamedSharding(sharding.mesh, P()))
-    tree = (st, cfg, opt, shared, batched, mesh)
-    exe, c = compiled("fit_batch", _batch_solve_program, tree)
+    limit = jnp.asarray(max_steps, jnp.int32)
+    shared_on = [dict(sh, max_steps=jax.device_put(limit, SingleDeviceSharding(d)))
+                 for sh, d in zip(shared_on, devices, strict=True)]
+    trees = [(st, cfg, opt, shared_on[i], batched_on[i]) for i in range(n_dev)]
+    exes, c = _compile_on_devices("fit_batch", _batch_solve_program, trees)
     compile_time += c
-    t0 = time.perf_counter()
     if progress is not None:
         ProgressHook.begin(progress)
     try:
-        raw = exe(tree)
-        out_devices = len(jax.tree_util.tree_leaves(raw)[0].sharding.device_set)
-        out = _block(raw)
+        t0 = time.perf_counter()
+        outs = _run_on_devices(exes, trees, devices)
+        solve_time = time.perf_counter() - t0 + warm_time
     finally:
         ProgressHook.end()
-    solve_time = time.perf_counter() - t0 + warm_time
+    sharding = NamedSharding(Mesh(np.asarray(devices), ("batch",)), P("batch"))
+    global_x = _gather([o["x"] for o in outs], sharding)
+    out_devices = len(global_x.sharding.device_set)
+    out = {k: np.concatenate([np.asarray(o[k]) for o in outs]) for k in outs[0]}
     results = []
     for b in range(B):
         ob = {k: v[b] for k, v in out.items()}

@@ -342,29 +342,21 @@ def parse_free(scene, free: Sequence[str] | str | None) -> tuple[FreeParam, ...]
         comps = _selector(rest, value, path, scene)
         if comps is None:
             comps = default if default is not None else tuple(range(max(value.size, 1)))
-        elif kind == "direction" and keys[-1] == "position" and tuple(comps) != (0, 1, 2):
-            kind, scale = "none", 1.0  # a single component of a directional light's position
         elif kind == "direction" and tuple(comps) != (0, 1, 2):
-            kind = "none"
-        if kind == "lower" and style == _RGBA and tuple(comps) == (3,):
-            pass
+            kind, scale = "none", 1.0  # single components of a direction: plain numbers
         entry = merged.setdefault(keys, dict(kind=kind, lo=lo, hi=hi, scale=scale,
                                              shading=shading, comps=[], style=style,
                                              shape=value.shape))
-        if kind == "direction" or entry["kind"] == "direction":
-            if entry["comps"] and (kind != entry["kind"]):
-                raise ValueError(f"free parameter {path!r}: {_canonical(keys)} is already free "
-                                 "as a direction; name it once")
-            entry["kind"] = kind
-        for c in comps:
-            if c not in entry["comps"]:
-                entry["comps"].append(c)
+        if entry["kind"] != kind:
+            raise ValueError(f"free parameter {path!r}: {_canonical(keys)} is already free in "
+                             f"another form ({entry['kind']} vs {kind}); name the field once")
+        entry["comps"] += [c for c in comps if c not in entry["comps"]]
     params = []
     for keys, e in merged.items():
         comps = tuple(sorted(e["comps"]))
         kind = e["kind"]
-        if keys[-1] == "position" and kind == "none" and 3 in comps:
-            e["scale"] = 1.0
+        if keys[-1] == "position" and 3 in comps:
+            e["scale"] = 1.0  # w free: homogeneous coordinates, no natural length
         params.append(FreeParam(path=_canonical(keys), keys=keys, components=comps,
                                 labels=_labels(comps, e["shape"], e["style"]), kind=kind,
                                 lo=float(e["lo"]), hi=float(e["hi"]), scale=float(e["scale"]),
@@ -509,21 +501,24 @@ def local_to_scene(params: Sequence[FreeParam], x_sol: Sequence, delta) -> list:
 
 def local_scales(params: Sequence[FreeParam], x_sol: Sequence[np.ndarray]) -> np.ndarray:
     """The scale of each local coordinate used to judge whether the targets determine it:
-    a combination is undetermined when moving it by its scale hardly changes the residual."""
-    out = []
+    a combination is undetermined when moving it by its scale hardly changes the residual.
+
+    Colours and attenuation: their magnitude, at least 1e-2; shininess, spot exponent and
+    cutoff: their magnitude, at least 1; a position: its length (at least 1e-3) for every
+    coordinate; a direction: 1 radian; anything else: the field's largest magnitude (>= 1e-3).
+    """
+    out: list[float] = []
     for p, x in zip(params, x_sol, strict=True):
         x = np.abs(np.asarray(x, np.float64))
         f = p.keys[-1]
         if p.kind == "direction":
-            out += [1.0, 1.0]  # radians
+            out += [1.0, 1.0]
         elif f == "position":
             out += [max(float(np.linalg.norm(x)), 1e-3)] * p.n_comp
         elif f in ("shininess", "spot_exponent", "spot_cutoff"):
             out += list(np.maximum(x, 1.0))
-        elif f.endswith("attenuation"):
-            out += list(np.maximum(x, 1e-2))
-        elif p.kind in ("interval", "lower") and p.hi <= 1.0 or f in (
-                "ambient", "diffuse", "specular", "emission"):
+        elif f.endswith("attenuation") or f in ("ambient", "diffuse", "specular", "emission",
+                                                "background"):
             out += list(np.maximum(x, 1e-2))
         else:
             out += [max(float(np.max(x)) if x.size else 0.0, 1e-3)] * p.n_comp

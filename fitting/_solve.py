@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import optimistix as optx
 
-__all__ = ["solve_loop", "compiled", "ProgressHook", "history_size"]
+__all__ = ["solve_loop", "compiled", "ProgressHook", "history_size", "clear_cache"]
 
 _CACHE: dict = {}
 
@@ -69,6 +69,11 @@ def compiled(name: str, fun: Callable, tree) -> tuple[Callable, float]:
 
     _CACHE[key] = call
     return call, seconds
+
+
+def clear_cache() -> None:
+    """Forget every compiled fitting program (they are kept for the life of the process)."""
+    _CACHE.clear()
 
 
 class ProgressHook:

@@ -6,6 +6,7 @@ import sys
 import textwrap
 
 import numpy as np
+import pytest
 from fit_scenes import (MATTE, METAL, PLASTIC, WRONG, material_rel_error, points_backend,
                         sphere_scene)
 
@@ -56,7 +57,7 @@ _SHARDED = textwrap.dedent("""
     from fit_scenes import PLASTIC, METAL, MATTE, WRONG, points_backend, sphere_scene
     be = points_backend()
     tgts = np.stack([np.asarray(be.render(sphere_scene(m))) for m in (PLASTIC, METAL, MATTE)])
-    kw = dict(backend=be, warm_start=False)
+    kw = dict(backend=be, warm_start=False, uncertainty=False)
     multi = fitting.fit_batch(sphere_scene(WRONG), tgts, **kw)
     one = fitting.fit_batch(sphere_scene(WRONG), tgts, devices=jax.devices()[:1], **kw)
     print(json.dumps(dict(
@@ -69,6 +70,7 @@ _SHARDED = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_sharded_over_two_cpu_devices_in_a_subprocess():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
                JAX_PLATFORMS="cpu")
@@ -81,5 +83,5 @@ def test_sharded_over_two_cpu_devices_in_a_subprocess():
     info = json.loads(out.stdout.strip().splitlines()[-1])
     assert info["n_devices"] == 2 and info["devices"] == 2
     assert info["output_devices"] == 2 and info["one_output_devices"] == 1
-    assert info["spec"] == "PartitionSpec('batch',)"
+    assert info["spec"] in ("P('batch',)", "PartitionSpec('batch',)")
     assert info["diff"] < 1e-9 and all(info["success"][:2])

@@ -92,35 +92,37 @@ DEGENERATE = [
 
 
 @pytest.mark.parametrize("mode", ["hard", "soft"])
-@pytest.mark.parametrize("k", range(len(DEGENERATE)))
-def test_degenerate_and_edge_on_triangles_cover_nothing(mode, k):
-    v = jnp.asarray(DEGENERATE[k])
+def test_degenerate_edge_on_and_behind_the_eye_triangles_are_harmless(mode):
+    # Under a perspective camera at z = 3: the four degenerate/edge-on triangles, one with a
+    # vertex behind the eye and one with a vertex exactly in the eye plane (w = 0), beside a
+    # proper triangle; all in one mesh, values and vertex gradients under jit(value_and_grad)
+    # (the traced path: fallback binning plan, every candidate slot).
+    cam = dl.Camera.look_at((4.0, 4.0, 3.0), (4.0, 4.0, 0.0), (0.0, 1.0, 0.0), fovy=90.0)
+    behind = [(3.0, 3.0, 0.0), (5.0, 3.0, 0.0), (4.0, 5.0, 5.0)]
+    at_eye = [(3.0, 3.0, 0.0), (5.0, 3.0, 0.0), (4.0, 4.0, 3.0)]
+    good = [(5.0, 5.0, 0.0), (7.0, 5.0, 0.0), (5.0, 7.0, 0.0)]
+    tris = DEGENERATE + [behind, at_eye, good]
+    v = jnp.asarray(sum(tris, []))
+    faces = np.asarray([(3 * k, 3 * k + 1, 3 * k + 2) for k in range(len(tris))])
+    bad = np.arange(len(tris) - 1)
+
+    def scene(verts):
+        mesh = dl.Mesh(vertices=verts, faces=faces,
+                       normals=jnp.tile(jnp.asarray([[0.0, 0.0, 1.0]]), (len(verts), 1)))
+        return dl.Scene(objects=[dl.Object(mesh, material=MAT, shading="phong")],
+                        lights=[LIGHT], camera=cam, width=16, height=16,
+                        raster=dl.RasterSettings(mode=mode, sigma=0.5, gamma=1e-2))
 
     def loss(verts):
-        scene = tri_scene(verts, [(0, 1, 2)], mode=mode, sigma=0.5, gamma=1e-2)
-        img = dl.render(scene)
-        return jnp.sum(img ** 2), img
+        frags = dl.rasterize(scene(verts))
+        return jnp.sum(dl.shade_fragments(scene(verts), frags) ** 2), frags.face
 
-    (val, img), g = jax.value_and_grad(loss, has_aux=True)(v)
-    assert np.all(np.asarray(img[..., 3]) == 0.0)
-    assert np.isfinite(val) and np.all(np.isfinite(np.asarray(g)))
-
-
-def test_vertices_behind_the_eye_drop_the_triangle_and_stay_finite():
-    cam = dl.Camera.look_at((0.0, 0.0, 3.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0))
-    v = jnp.asarray([[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 5.0],   # behind the eye
-                     [-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, 3.0]])  # at the eye (w=0)
-    for faces in ([(0, 1, 2)], [(3, 4, 5)]):
-        def loss(verts, faces=faces):
-            mesh = dl.Mesh(vertices=verts, faces=np.asarray(faces))
-            sc = dl.Scene(objects=[dl.Object(mesh, material=MAT, shading="phong")],
-                          lights=[LIGHT], camera=cam, width=12, height=12,
-                          raster=dl.RasterSettings(mode="soft", sigma=1.0, gamma=1e-2))
-            img = dl.render(sc)
-            return jnp.sum(img), img
-        (val, img), g = jax.value_and_grad(loss, has_aux=True)(v)
-        assert float(jnp.max(img[..., 3])) == 0.0
-        assert np.isfinite(val) and np.all(np.isfinite(np.asarray(g)))
+    (val, face), g = jax.jit(jax.value_and_grad(loss, has_aux=True))(v)
+    face = np.asarray(face)
+    assert not np.isin(face, bad).any()                      # never a candidate
+    assert np.isin(face, [len(tris) - 1]).any()              # the good one is drawn
+    assert np.isfinite(float(val)) and np.all(np.isfinite(np.asarray(g)))
+    assert np.all(np.asarray(g)[:3 * len(bad)] == 0.0)       # and they do not contribute
 
 
 def test_triangle_through_the_near_plane_is_clipped_per_fragment():
@@ -158,8 +160,13 @@ def _torus_scene(mode, sigma=1.0, gamma=1e-2, size=32, samples=1, shading="goura
 
 
 def test_soft_weights_sum_to_one_and_coverage_in_unit_interval():
-    for sigma, gamma in [(1e-8, 1e-8), (1.0, 1e-2), (1e2, 1.0)]:
+    for sigma, gamma in [(1e2, 1.0), (1.0, 1e-2), (1e-8, 1e-8)]:   # largest plan first
         fr = dl.rasterize(_torus_scene("soft", sigma, gamma))
+        if sigma == 1.0:   # inside jit (fallback plan, every slot) the fragments are the same
+            traced = eqx.filter_jit(dl.rasterize)(_torus_scene("soft", sigma, gamma))
+            np.testing.assert_array_equal(np.asarray(traced.face), np.asarray(fr.face))
+            np.testing.assert_allclose(np.asarray(traced.weight), np.asarray(fr.weight),
+                                       rtol=0, atol=1e-14)
         total = np.asarray(fr.weight.sum(-1) + fr.background)
         np.testing.assert_allclose(total, 1.0, atol=1e-12)
         cov = np.asarray(fr.coverage)
