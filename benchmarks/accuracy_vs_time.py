@@ -301,7 +301,13 @@ KNOBS = {
     "soft_gamma": ("gamma", [1e-1, 1e-2, 1e-4], [], [], True),
     "soft_candidates": ("candidates", [1, 4, 8, 16, 32], [], [], True),
     "tessellation": ("tess", [0, 1, 2, 3, 4], [0, 1, 2], [], False),
+    # several soft settings at once: what silhouette gradients need (see the README)
+    "soft_combo": (None, ["float64 s0.1 g0.001 K16", "float32 s0.1 g0.01 K32",
+                          "float32 s1 g0.01 K32"], [], [], True),
 }
+COMBOS = {"float64 s0.1 g0.001 K16": dict(dtype="float64", sigma=0.1, gamma=1e-3, candidates=16),
+          "float32 s0.1 g0.01 K32": dict(sigma=0.1, gamma=1e-2, candidates=32),
+          "float32 s1 g0.01 K32": dict(sigma=1.0, gamma=1e-2, candidates=32)}
 
 
 def render_sweeps(name, quick=False, log=print, knobs=None, previous=None) -> dict:
@@ -324,7 +330,7 @@ def render_sweeps(name, quick=False, log=print, knobs=None, previous=None) -> di
             continue
         field = spec[0]
         for v in spec[col]:
-            st = dataclasses.replace(base, **{field: v})
+            st = dataclasses.replace(base, **(COMBOS[v] if field is None else {field: v}))
             grads = spec[4] and (st == base or not quick)  # --quick: the default's only
             if knob.startswith("soft"):
                 st = dataclasses.replace(st, mode="soft")

@@ -44,7 +44,7 @@ TRUTH = dl.Material(ambient=(0.2, 0.1, 0.05, 1.0), diffuse=(0.7, 0.3, 0.2, 1.0),
                     specular=(0.5, 0.5, 0.5, 1.0), shininess=45.0)
 START = dl.Material(ambient=(0.5, 0.5, 0.5, 1.0), diffuse=(0.3, 0.5, 0.8, 1.0),
                     specular=(0.1, 0.2, 0.1, 1.0), shininess=8.0)
-ADAM_RATES = (1e-3, 1e-2, 3e-2)
+ADAM_RATES = (1e-2, 3e-2, 1e-1)
 
 
 def _cast(tree, dtype):
@@ -142,6 +142,7 @@ def main(argv=None):
     ap.add_argument("--adam-steps", type=int, default=3000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="small image, few steps (smoke run)")
+    ap.add_argument("--solvers", default="lm,gn,dogleg,bfgs,adam")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results",
                                                   "fit.json"))
     a = ap.parse_args(argv)
@@ -154,20 +155,39 @@ def main(argv=None):
     start = with_material(scene, START)
     print(f"torus-256 fit benchmark: {scene.width}x{scene.height}, {a.dtype}, "
           f"{jax.devices()[0].platform}, {os.cpu_count()} cores", flush=True)
-    common = dict(rtol=1e-10, atol=1e-10, rms_tol=None)
+    # Standard errors are computed after the loop (one Jacobian and QR): left out of the
+    # solver comparison, measured on their own below.
+    common = dict(rtol=1e-10, atol=1e-10, rms_tol=None, uncertainty=False)
     rows = []
-    for ws in (False, "linear", True):
-        rows.append(run(f"lm (warm start {ws})", start, target, a.repeats, solver="lm",
-                        warm_start=ws, max_steps=100, **common))
+    want = set(a.solvers.split(","))
+    if "lm" in want:
+        for ws in (False, "linear", True):
+            rows.append(run(f"lm (warm start {ws})", start, target, a.repeats, solver="lm",
+                            warm_start=ws, max_steps=100, **common))
     for name in ("gn", "dogleg"):
-        rows.append(run(name, start, target, a.repeats, solver=name, warm_start=False,
-                        max_steps=100, **common))
-    rows.append(run("bfgs", start, target, 1, solver="bfgs", warm_start=False,
-                    max_steps=1000, **common))
+        if name in want:
+            rows.append(run(name, start, target, a.repeats, solver=name, warm_start=False,
+                            max_steps=100, **common))
+    if "bfgs" in want:
+        rows.append(run("bfgs", start, target, 1, solver="bfgs", warm_start=False,
+                        max_steps=1000, **common))
     adam_steps = 200 if a.quick else a.adam_steps
-    for lr in ADAM_RATES:
-        rows.append(run(f"adam (lr {lr:g})", start, target, 1, solver="adam", learning_rate=lr,
-                        warm_start=False, max_steps=adam_steps, **common))
+    if "adam" in want:
+        for lr in ADAM_RATES:
+            rows.append(run(f"adam (lr {lr:g})", start, target, 1, solver="adam",
+                            learning_rate=lr, warm_start=False, max_steps=adam_steps, **common))
+    unc = []
+    for flag in (False, True, False, True):
+        r = fitting.fit(start, target, solver="lm", warm_start=False, rtol=1e-10, atol=1e-10,
+                        rms_tol=None, uncertainty=flag)
+        unc.append((flag, r.solve_time))
+    uncertainty_s = (min(t for f, t in unc if f) - min(t for f, t in unc if not f))
+    print(f"  standard errors and undetermined combinations (Jacobian + QR after the loop): "
+          f"{uncertainty_s:.3f} s", flush=True)
+    if not rows or not any(r["solver"] == "lm" for r in rows) or not any(
+            r["solver"] == "adam" for r in rows):
+        print("(lm and adam are both needed for the targets; partial run)")
+        return
 
     lms = [r for r in rows if r["solver"] == "lm"]
     lm = min(lms, key=lambda r: (r["time_to_1e-4_clean_s"] is None,
@@ -192,7 +212,7 @@ def main(argv=None):
         lm["steps_to_1e-4"] is not None and lm["steps_to_1e-4"] <= 15
         and lm["time_to_1e-4_clean_s"] is not None and lm["time_to_1e-4_clean_s"] < 1.0
         and ratio is not None and ratio >= 20.0)
-    info = dict(scene=f"torus-256 ({scene.width}x{scene.height}, phong, hard)", dtype=a.dtype,
+    info = dict(uncertainty_s=uncertainty_s, scene=f"torus-256 ({scene.width}x{scene.height}, phong, hard)", dtype=a.dtype,
                 platform=jax.devices()[0].platform, device=str(jax.devices()[0]),
                 cpu_count=os.cpu_count(), python=platform.python_version(),
                 jax=jax.__version__, load_average=os.getloadavg(),

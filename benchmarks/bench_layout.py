@@ -22,7 +22,6 @@ import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
 
@@ -47,10 +46,11 @@ def gathers(F=2304, N=262144):
 
 
 def scan_table():
+    from scenes import torus_256
+
     import difflight as dl
     from difflight import _candidates
     from difflight._raster import geometry, raster_plan, visibility
-    from scenes import torus_256
     out = {}
     for mode in ("hard", "soft"):
         geo = geometry(torus_256(mode=mode, sigma=1.0, gamma=1e-4))
@@ -77,9 +77,9 @@ def _norm_aos(v):
 
 def blinn_aos(P, N, L, s):
     n = _norm_aos(N)
-    l = _norm_aos(L - P)
-    h = _norm_aos(l + jnp.asarray([0.0, 0.0, 1.0]))
-    d = jnp.maximum(jnp.sum(n * l, -1), 0.0)
+    lv = _norm_aos(L - P)
+    h = _norm_aos(lv + jnp.asarray([0.0, 0.0, 1.0]))
+    d = jnp.maximum(jnp.sum(n * lv, -1), 0.0)
     sp = jnp.where(d > 0, jnp.exp(s * jnp.log(jnp.maximum(jnp.sum(n * h, -1), 1e-30))), 0.0)
     return d[:, None] * jnp.asarray([0.8, 0.6, 0.4]) + sp[:, None]
 

@@ -40,9 +40,9 @@ import equinox as eqx  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from scenes import torus_faces  # noqa: E402
 
 import difflight as dl  # noqa: E402
-from scenes import torus_faces  # noqa: E402
 
 SOFT = dict(sigma=1.0, gamma=1e-4, candidates=8)
 
@@ -113,16 +113,17 @@ def configs(quick: bool):
         for shading in ("gouraud", "phong"):
             out.append(dict(name=f"torus-256 {mode} {shading}", mode=mode, shading=shading,
                             parts=ALL))
+    out[-1]["memory"] = True           # soft phong 256
     out.append(dict(name="torus-256 soft phong K=4", mode="soft", shading="phong", K=4,
                     parts=ALL[:4]))
     for mode in ("hard", "soft"):
         out.append(dict(name=f"torus-512 {mode} phong", mode=mode, shading="phong", size=512,
-                        parts=ALL[:4]))
+                        parts=ALL[:4], memory=mode == "soft"))
         out.append(dict(name=f"torus-100k-512 {mode} phong", mode=mode, shading="phong",
-                        size=512, n_major=320, n_minor=160,
+                        size=512, n_major=320, n_minor=160, memory=True,
                         parts=("fwd", "reshade_fwd", "reshade_fwd_bwd")))
     if not quick:
-        for nm, nn in ((24, 12), (96, 48), (192, 96), (320, 160)):
+        for nm, nn in ((24, 12), (96, 48), (320, 160)):
             for mode in ("hard", "soft"):
                 out.append(dict(name=f"faces-sweep {2 * nm * nn} {mode}", mode=mode,
                                 shading="gouraud", n_major=nm, n_minor=nn, parts=("fwd",)))
@@ -157,9 +158,9 @@ def table(rows):
         + " | peak RSS (MiB) |"
     lines = [head, "|" + "---|" * (len(cols) + 4)]
     for r in rows:
+        mem = f"{r['peak_rss_mib']:.0f}" if "peak_rss_mib" in r else ""
         lines.append(f"| {r['name']} | {r['faces']} | {r['filled_slots']} | "
-                     + " | ".join(_fmt(r.get(c)) for c in cols)
-                     + f" | {r.get('peak_rss_mib', float('nan')):.0f} |")
+                     + " | ".join(_fmt(r.get(c)) for c in cols) + f" | {mem} |")
     return "\n".join(lines)
 
 
@@ -173,7 +174,7 @@ def main():
         t0 = time.perf_counter()
         r = run_config(cfg, cfg["parts"])
         r["name"] = cfg["name"]
-        if not args.no_memory and not cfg["name"].startswith("faces-sweep"):
+        if not args.no_memory and cfg.get("memory"):
             r["peak_rss_mib"] = peak_memory(cfg)
         r["wall_s"] = time.perf_counter() - t0
         rows.append(r)

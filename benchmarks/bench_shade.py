@@ -16,8 +16,9 @@ apart as "compile". FLOPs per point per light are counted two ways:
   counts 1, each exp / log / cos counts 1; work that depends only on the light (x/w, k_d * l_d,
   the spot direction's normalisation) is not counted per point;
 - by XLA (`compiled.cost_analysis()["flops"]`, transcendentals apart), which counts what the
-  compiled program actually does (the safe-numerics guards included), divided by points x
-  lights.
+  compiled program actually does (the safe-numerics guards included): the program with one
+  light minus the program with none, per point (XLA counts a loop body once, and lights of
+  equal effects are summed by a scan, so the 8-light program's count would be one light's).
 
 Achieved GFLOP/s = hand FLOPs x points x lights / time (the rate of useful work).
 
@@ -129,14 +130,17 @@ def timed(fn, *args, repeats: int):
     t0 = time.perf_counter()
     jax.block_until_ready(fn(*args))
     first = time.perf_counter() - t0
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     med = statistics.median(times)
+    # CPU time of this process (all its threads): on a shared, loaded machine it is the
+    # steadier measure of the work; wall time is what a user waits.
     return {"median_s": med, "min_s": min(times), "compile_s": max(first - med, 0.0),
-            "repeats": repeats}
+            "cpu_median_s": statistics.median(cpu), "repeats": repeats}
 
 
 def xla_cost(fn, *args) -> dict:
@@ -167,16 +171,33 @@ def bench(name: str, general: bool, n_points: int, repeats: int) -> dict:
     # Useful work is the scene's, whichever program computes it.
     hand = hand_flops(specialised)
     useful = (hand["per_point_per_light"] * len(lights) + hand["per_point"]) * n_points
+    def programs(k):
+        """forward and forward+grad with the first k lights, for XLA's cost analysis."""
+        e = dl.general_effects(k, lm) if general else dl.shade_effects(m, lights[:k], lm)
+
+        def f(p, n, m, li):
+            return dl.shade(e, p, n, m, li, lm)
+
+        def g(m, li, p, n):
+            return jnp.sum(dl.shade(e, p, n, m, li, lm))
+        return {"forward": (f, (p, n, m, lights[:k])),
+                "forward+grad": (jax.value_and_grad(g, argnums=(0, 1)), (m, lights[:k], p, n))}
+
+    # XLA's cost analysis counts a loop body once, and lights of equal effects are summed by a
+    # scan: so count per light as cost(1 light) - cost(0 lights), per point.
+    one, none = programs(1), programs(0)
     rows = {}
-    for kind, fn, args, cost_fn in (("forward", fwd, (p, n, m, lights), forward),
-                                    ("forward+grad", vg, (m, lights, p, n),
-                                     jax.value_and_grad(loss, argnums=(0, 1)))):
+    for kind, fn, args in (("forward", fwd, (p, n, m, lights)),
+                           ("forward+grad", vg, (m, lights, p, n))):
         t = timed(fn, *args, repeats=repeats if kind == "forward" else max(repeats // 2, 3))
-        cost = xla_cost(cost_fn, *args)
+        c1, c0 = xla_cost(*one[kind][0:1], *one[kind][1]), xla_cost(*none[kind][0:1],
+                                                                    *none[kind][1])
+        cost = {"one_light": c1, "no_light": c0}
         row = dict(t)
         row["xla"] = cost
-        if "flops" in cost:
-            row["xla_flops_per_point_per_light"] = cost["flops"] / (n_points * len(lights))
+        if "flops" in c1 and "flops" in c0:
+            row["xla_flops_per_point_per_light"] = (c1["flops"] - c0["flops"]) / n_points
+            row["xla_flops_per_point"] = c0["flops"] / n_points
         row["gflops_hand"] = useful / t["median_s"] / 1e9
         row["ns_per_point_per_light"] = t["median_s"] / (n_points * len(lights)) * 1e9
         rows[kind] = row
@@ -207,7 +228,7 @@ def main(argv=None):
     meta = {"jax": jax.__version__, "device": f"{dev.platform}: {dev.device_kind}",
             "cpu_count": os.cpu_count(), "machine": platform.machine(),
             "python": platform.python_version(), "dtype": "float32",
-            "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
+            "load_average_at_end": os.getloadavg() if hasattr(os, "getloadavg") else None,
             "flop_rule": "hand: +,-,*,/,sqrt,max,compare,select,exp,log,cos each 1 flop; "
                          "per-light constants not counted per point. xla: cost_analysis()"}
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
@@ -216,16 +237,16 @@ def main(argv=None):
 
     print(f"\nshade_points, {args.points:,} points x 8 lights, float32, {meta['device']}, "
           f"{meta['cpu_count']} CPUs, jax {jax.__version__}\n")
-    print("| scene | program | pass | median ms | compile s | ns / point / light | "
+    print("| scene | program | pass | median ms | CPU ms | compile s | ns / point / light | "
           "FLOPs / point / light (hand) | (XLA) | GFLOP/s (hand) |")
-    print("|---|---|---|---:|---:|---:|---:|---:|---:|")
+    print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in results:
         for kind in ("forward", "forward+grad"):
             row = r[kind]
             hand = r["hand_flops"]["per_point_per_light"]
             xla = row.get("xla_flops_per_point_per_light", float("nan"))
             print(f"| {r['scene']} | {r['program']} | {kind} | {row['median_s'] * 1e3:.1f} | "
-                  f"{row['compile_s']:.2f} | {row['ns_per_point_per_light']:.2f} | "
+                  f"{row['cpu_median_s'] * 1e3:.1f} | {row['compile_s']:.2f} | {row['ns_per_point_per_light']:.2f} | "
                   f"{hand:.0f} | {xla:.0f} | {row['gflops_hand']:.2f} |")
     print("\nHand FLOPs are the scene's forward equation (also for the general program and for "
           "forward+grad: useful work per second); XLA's count what the compiled program does, "

@@ -1,30 +1,32 @@
-"""Tiled rasterisation: screen tiles, K candidates per pixel, hard and soft coverage, Fragments.
+"""Tiled rasterisation: screen tiles, K candidates per sample, hard and soft coverage, Fragments.
 
 The data path (all in window coordinates of the *supersampled* raster, `WS = W * S` by
-`HS = H * S` pixels, y up, pixel centres at `(i + 0.5, j + 0.5)` as in GL):
+`HS = H * S` samples, y up, sample centres at `(i + 0.5, j + 0.5)` as in GL):
 
-1. **Vertices to window (`_window.py`).** `clip = P @ V @ M @ v`; `x_w = (x/w + 1) WS/2`, `y_w = (y/w + 1) HS/2`,
-   `z_w = (z/w + 1) / 2` (glViewport, glDepthRange(0, 1)). A triangle with any vertex at
-   `w <= W_EPS` (at or behind the eye plane) is **dropped**, not clipped. The part of a kept
-   triangle in front of the near plane (or behind the far plane) is clipped per fragment:
-   a fragment exists only where the interpolated `z_w` lies in `[0, 1)` (for a triangle whose
-   three `w` are positive this equals clipping against the near and far planes, and `< 1` is the
-   GL_LESS test against the cleared depth 1).
-2. **Facing.** Twice the signed area in window coordinates, `A = (x1-x0)(y2-y0) - (x2-x0)(y1-y0)`,
-   is positive for counter-clockwise triangles, the front faces under glFrontFace(GL_CCW)
-   (negative ones under GL_CW). glCullFace drops faces per `RasterSettings.cull`. Triangles with
-   `|A|` below `AREA_EPS` (degenerate or edge-on) cover nothing, in both modes.
+1. **Vertices to window (`_window.py`).** `clip = P @ V @ M @ v`; `x_w = (x/w + 1) WS/2`,
+   `y_w = (y/w + 1) HS/2`, `z_w = (z/w + 1) / 2` (glViewport, glDepthRange(0, 1)). A triangle
+   with any vertex at `w <= W_EPS` (at or behind the eye plane) is **dropped**, not clipped.
+   The part of a kept triangle in front of the near plane (or behind the far plane) is clipped
+   per fragment: a fragment exists only where the interpolated `z_w` lies in `[0, 1)` (for a
+   triangle whose three `w` are positive this equals clipping against the near and far
+   planes, and `< 1` is the GL_LESS test against the cleared depth 1).
+2. **Facing.** Twice the signed area in window coordinates,
+   `A = (x1-x0)(y2-y0) - (x2-x0)(y1-y0)`, is positive for counter-clockwise triangles, the
+   front faces under glFrontFace(GL_CCW) (negative ones under GL_CW). glCullFace drops faces
+   per `RasterSettings.cull`. Triangles with `|A|` below `AREA_EPS` (degenerate or edge-on)
+   cover nothing, in both modes.
 3. **Binning (no gradient, `_binning.py`).** Each triangle's screen bounding box, enlarged in
    soft mode by the distance `m = sqrt(sigma * log(1/eps))` beyond which the sigmoid is below
-   the dtype's eps, lists the `T x T` tiles it touches; each tile keeps its faces in draw order.
-   The static capacities come from the concrete geometry (NumPy, see `raster_plan`) or, inside a
-   user's `jit`, from `RasterSettings` / a fallback.
-4. **Candidates (no gradient, `_candidates.py`).** A `jax.lax.scan` over rounds: round m evaluates face m of
-   every tile on that tile's pixels and updates per-pixel running results (hard: the nearest
-   covering face by GL's top-left rule and GL_LESS, K = 1; soft: the K best faces within `m`
-   of the pixel, by an estimate of their softmax logit). Tiles are sorted by face count so a
-   round runs over only the tiles that have an m-th face. Memory is `pixels x K`; there is no
-   pixels x faces array, and the work is `sum over tiles of faces x T^2`.
+   the dtype's eps, lists the `T x T` tiles it touches; each tile keeps its faces in draw
+   order. The static capacities come from the concrete geometry (NumPy, see `raster_plan`)
+   or, inside a user's `jit`, from `RasterSettings` / a fallback.
+4. **Candidates (no gradient, `_candidates.py`).** A `jax.lax.scan` over rounds: round m
+   evaluates face m of every tile on that tile's samples and updates per-sample running
+   results (hard: the nearest covering face by GL's top-left rule and GL_LESS, K = 1; soft:
+   the K best faces within `m` of the sample, by an estimate of their softmax logit). Tiles
+   are sorted by face count so a round runs over only the tiles that have an m-th face.
+   Memory is `samples x K`; there is no samples x faces array, and the work is
+   `sum over tiles of (faces in the tile) x T^2`.
 5. **Continuous quantities (differentiable).** For the chosen candidates the barycentrics,
    distances and depths are recomputed from the vertices, so gradients reach vertices and camera:
    - screen barycentrics `l_i = e_i / A` (edge functions), perspective-correct ones

@@ -252,7 +252,7 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
             frags.append(backend.rasterize(vs) if fast else None)
         view_fns.append(fn)
         view_scenes.append(None if fn is not None else (None if v is None else vs))
-        tgts.append(jnp.asarray(img, dtype))
+        tgts.append(jnp.asarray(img[..., :len(ch)], dtype))
         wts.append(jnp.asarray(w, dtype))
         chans.append(ch)
     structure = Structure(params=params, effects=tuple(effects), view_fns=tuple(view_fns),
@@ -282,9 +282,8 @@ def model_residual(st: Structure, data: dict, values: list):
             img = st.backend.shade_fragments(sc, data["frags"][t], effects=st.effects[t])
         else:
             img = st.backend.render(sc, effects=st.effects[t])
-        ch = list(st.channels[t])
-        tgt = data["targets"][t]
-        r = (img[..., ch] - tgt[..., ch]) * data["weights"][t]
+        n_ch = len(st.channels[t])  # (0, 1, 2) or (0, 1, 2, 3): a slice, not a gather
+        r = (img[..., :n_ch] - data["targets"][t]) * data["weights"][t]
         out.append(r.reshape(-1))
     return jnp.concatenate(out)
 
@@ -296,8 +295,7 @@ def residual_of_z(st: Structure, data: dict, z):
 def saturated_mask(st: Structure, data: dict):
     out = []
     for t in range(len(st.effects)):
-        tgt = data["targets"][t][..., list(st.channels[t])]
-        out.append((tgt >= 1.0 - 1e-6).reshape(-1))
+        out.append((data["targets"][t] >= 1.0 - 1e-6).reshape(-1))
     return jnp.concatenate(out)
 
 

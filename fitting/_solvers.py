@@ -5,6 +5,9 @@
 | "lm" (default) | `optimistix.LevenbergMarquardt` | the residual vector (per pixel and channel) |
 | "gn" | `optimistix.GaussNewton` | the residual vector |
 | "dogleg" | `optimistix.Dogleg` | the residual vector |
+
+(LM, GN and Dogleg solve their linear steps through the normal equations, see
+`normal_solver`.)
 | "bfgs" | `optimistix.BFGS` | the loss `0.5 * sum(r^2)` |
 | "adam" | `optimistix.OptaxMinimiser(optax.adam(learning_rate))` | the loss |
 
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import functools
 
+import lineax as lx
 import optax
 import optimistix as optx
 
@@ -25,14 +29,28 @@ __all__ = ["make_solver", "is_least_squares", "result_name", "result_message", "
 SOLVERS = ("lm", "gn", "dogleg", "bfgs", "adam")
 
 
+def normal_solver():
+    """The linear solver of LM / GN / Dogleg steps: the normal equations, by Cholesky.
+
+    optimistix's default for these is a QR of the tall (damped) Jacobian; `jnp.linalg.qr`
+    forms the explicit (m x n) Q factor, which on this 2-core CPU costs 384 ms for
+    torus-256's 196,608 x 10 Jacobian, against 7 ms for `J^T J`. `lx.Normal(lx.Cholesky())`
+    materialises `J` once (n forward-mode products; an SVD inner solver would instead apply
+    `J` and its transpose per column). LM's system `J^T J + lambda I` is positive definite;
+    GN and Dogleg on a rank-deficient `J` (an undetermined combination) can produce a
+    non-finite step, which ends the fit with the "nonfinite" result (use LM there).
+    """
+    return lx.Normal(lx.Cholesky())
+
+
 @functools.lru_cache(maxsize=64)
 def _named(name: str, rtol: float, atol: float, learning_rate: float):
     if name == "lm":
-        return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=normal_solver())
     if name == "gn":
-        return optx.GaussNewton(rtol=rtol, atol=atol)
+        return optx.GaussNewton(rtol=rtol, atol=atol, linear_solver=normal_solver())
     if name == "dogleg":
-        return optx.Dogleg(rtol=rtol, atol=atol)
+        return optx.Dogleg(rtol=rtol, atol=atol, linear_solver=normal_solver())
     if name == "bfgs":
         return optx.BFGS(rtol=rtol, atol=atol)
     if name == "adam":

@@ -88,7 +88,8 @@ def warm_start(residual, z0, saturated, params: tuple[FreeParam, ...], *, grid: 
             r_e, B, cols = r_eps, B_other, other
         Bm = B * keep[:, None]
         rhs = -(r_e * keep)
-        delta, *_ = jnp.linalg.lstsq(Bm, rhs)
+        # normal equations (a few columns): far cheaper than an SVD/QR of the tall B
+        delta = jnp.linalg.pinv(Bm.T @ Bm, hermitian=True) @ (Bm.T @ rhs)
         k = jnp.clip(_EPS + delta, 0.0, 1.0)
         z = z_base.at[cols].set(k)
         return z, loss(z)

@@ -34,8 +34,10 @@ def show(images, titles=None, ncols=None, size=2.4, cmap=None, suptitle=None,
     n = len(images)
     ncols = ncols or n
     nrows = (n + ncols - 1) // ncols
-    fig, axes = plt.subplots(nrows, ncols, figsize=(size * ncols, size * nrows + 0.3 * bool(suptitle)),
-                             squeeze=False)
+    h, w = np.shape(images[0])[:2]
+    panel_h = size * h / w + 0.25 * (titles is not None)          # keep the images' aspect
+    fig, axes = plt.subplots(nrows, ncols, figsize=(size * ncols, panel_h * nrows
+                                                    + 0.3 * bool(suptitle)), squeeze=False)
     for i, ax in enumerate(axes.flat):
         ax.axis("off")
         if i >= n:

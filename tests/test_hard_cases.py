@@ -160,10 +160,12 @@ def light_moving_through_point(t, kc, kl, kq):
 
 def light_at_point():
     """The light exactly at the shaded point (t = 0), attenuation (2, 0, 1): d = 0 and
-    L = normalize(0) = 0: no diffuse or highlight (Mesa gives the same); attenuation
-    1 / (k_c + k_q d^2) = 1/2, so the colour is a_m a_i / 2 = 0.25. The ambient part is smooth in
-    t (d^2 = t^2), derivative 0; the diffuse part jumps (the direction to the light is undefined
-    at the point), so the derivative is only required to be finite."""
+    L = normalize(0) = 0: no diffuse or highlight; attenuation 1 / (k_c + k_q d^2) = 1/2, so
+    the colour is a_m a_i / 2 = 0.25, also the limit of the ambient term as the light comes
+    (Mesa: 0.24999988 at d = 1e-3; at d = 0 exactly its 1/sqrt(0) = inf saturates to 1, see
+    test_mesa_parity.py). The ambient part is smooth in t (d^2 = t^2), derivative 0; the diffuse
+    part jumps (the direction to the light is undefined at the point), so the derivative is
+    only required to be finite."""
     return Case(light_moving_through_point, (2.0, 0.0, 1.0), np.full(3, 0.25), np.zeros(3), None)
 
 

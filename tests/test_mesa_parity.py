@@ -12,6 +12,10 @@ highlight; the cone's edge, where Mesa tests cos_a > cos(cutoff) and GL's text >
 out of the comparison: there a float32 rounding decides the side. Shininess is drawn from
 (0, 128]: exactly 0 under an attenuated or coned light is Mesa's one documented departure
 (tests/mesa_reference.py: it raises n.L to the power n.L instead of using 0^0 = 1).
+
+Also: the hard cases of test_hard_cases.py against Mesa, where they agree (n.L = 0, n.H = 0,
+L = -E, zero normal, k_c = 0 at the light) and where Mesa departs from GL's text (exactly on a
+spot cone; an attenuated light exactly at the vertex), with both values stated.
 """
 
 import equinox as eqx
@@ -156,3 +160,70 @@ def test_spot_cone_applies_to_directional_lights_as_in_mesa():
         np.testing.assert_allclose(ours, mesa, atol=1e-6)
     # (the last state is outside the 10 degree cone: 0 on both sides)
     assert ours[0] == 0.0
+
+
+# The hard cases of tests/test_hard_cases.py whose values are said to be Mesa's: (material,
+# light, point, normal). Identity matrices, no global ambient.
+W = (1.0, 1.0, 1.0, 1.0)
+K = (0.0, 0.0, 0.0, 1.0)
+HALF = (0.5, 0.5, 0.5, 1.0)
+SPECULAR = dict(ambient=K, diffuse=K, specular=W)
+HARD_AGREE = {
+    "n.l=0": (dict(diffuse=W, specular=W, ambient=K, shininess=10.0),
+              dict(position=(1, 0, 0, 0), diffuse=HALF), (0, 0, 0), (0, 0, 1)),
+    **{f"n.h=0,s={s:g}": (dict(SPECULAR, shininess=s), dict(position=(1, 0, 0, 0)),
+                          (0, 0, 0), (2**-0.5, 0, -(2**-0.5))) for s in (0.0, 0.5, 1.0, 128.0)},
+    **{f"L=-E,s={s:g}": (dict(ambient=K, diffuse=W, specular=(0.3, 0.3, 0.3, 1), shininess=s),
+                         dict(position=(0, 0, -1, 0), diffuse=HALF), (0, 0, 0), (0, 0, -1))
+       for s in (0.0, 10.0)},
+    "zero-normal": (dict(ambient=W, diffuse=W, specular=W, shininess=5.0),
+                    dict(ambient=(0.3, 0.3, 0.3, 1), diffuse=HALF), (0, 0, 0), (0, 0, 0)),
+    "light-at-point,k_c=0": (dict(ambient=W, diffuse=W, specular=W, shininess=5.0),
+                             dict(position=(0, 0, 0, 1), ambient=HALF, diffuse=HALF,
+                                  constant_attenuation=0.0, linear_attenuation=1.0),
+                             (0, 0, 0), (0, 0, 1)),
+}
+# Where Mesa departs from GL's text, with (ours, Mesa's) red value:
+# - exactly on a spot cone: the text includes the edge (cos_a >= cos(cutoff)), Mesa tests
+#   strictly (>) and gives 0. We follow the text.
+# - an attenuated light exactly at the vertex (d = 0): the text gives att = 1 / k_c = 1/2 (and
+#   no diffuse: L undefined), so a_m a_i / 2 = 0.25, which is also the limit as the light
+#   approaches (Mesa gives 0.24999988 at d = 1e-3); Mesa's 1/sqrt(0) = inf saturates to 1.
+HARD_MESA_DEPARTS = {
+    "cutoff-90,exp=0": ((dict(ambient=W, diffuse=K), dict(position=(0, 0, 0, 1), ambient=HALF,
+                         spot_cutoff=90.0), (1, 0, 0), (0, 0, 1)), 0.5, 0.0),
+    "cutoff-0": ((dict(ambient=W, diffuse=K), dict(position=(0, 0, 2, 1), ambient=HALF,
+                  spot_cutoff=0.0, spot_exponent=1.0), (0, 0, 0), (0, 0, 1)), 0.5, 0.0),
+    "light-at-point": ((dict(ambient=W, diffuse=W, specular=W, shininess=5.0),
+                        dict(position=(0, 0, 0, 1), ambient=HALF, diffuse=HALF,
+                             constant_attenuation=2.0, quadratic_attenuation=1.0),
+                        (0, 0, 0), (0, 0, 1)), 0.25, 1.0),
+}
+
+
+def _hard(material, light):
+    from mesa_reference import DEFAULT_LIGHT, DEFAULT_LIGHT_MODEL, DEFAULT_MATERIAL
+
+    md = {**DEFAULT_MATERIAL, **material}
+    ld = {**DEFAULT_LIGHT, "specular": W, **light}
+    lmd = dict(DEFAULT_LIGHT_MODEL, ambient=K)
+    m = dl.Material(**md)
+    li = dl.Light(**ld)
+    return md, ld, lmd, m, li
+
+
+@pytest.mark.parametrize("name", list(HARD_AGREE) + list(HARD_MESA_DEPARTS))
+def test_hard_cases_against_mesa(name):
+    if name in HARD_AGREE:
+        material, light, v, n = HARD_AGREE[name]
+    else:
+        (material, light, v, n), want_ours, want_mesa = HARD_MESA_DEPARTS[name]
+    md, ld, lmd, m, li = _hard(material, light)
+    ours = np.asarray(dl.shade_points(np.array([v], float), np.array([n], float), m, [li],
+                                      dl.LightModel(ambient=K)))[0]
+    mesa = mesa_vertex_colors([v], [n], md, [ld], lmd)[0]
+    if name in HARD_AGREE:
+        np.testing.assert_allclose(ours, mesa, atol=1e-6)
+    else:
+        np.testing.assert_allclose(ours[:3], want_ours, atol=1e-12)
+        np.testing.assert_allclose(mesa[:3], want_mesa, atol=1e-6)

@@ -25,7 +25,7 @@ def _osmesa():
     assert available(), unavailable_reason()
 
 
-def _mesa(scene, obj_indices=None):
+def _mesa(scene):
     """Mesa's frame of `scene`; all objects must share material and shading (merged in world
     space into one mesh, drawn in order)."""
     objs = scene.objects
@@ -85,7 +85,7 @@ def compare(scene):
     return frac, int(bad.sum())
 
 
-def _camera(eye=(0.0, -3.0, 2.5), size=48):
+def _camera(eye=(0.0, -3.0, 2.5)):
     return dl.Camera.look_at(eye, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), fovy=45.0,
                              aspect=1.0, near=0.1, far=100.0)
 
@@ -114,7 +114,7 @@ def test_torus_point_light(shading):
 @pytest.mark.parametrize("cull", ["back", "front"])
 def test_sphere_culling(cull):
     mesh = dl.uv_sphere(1.0, 16, 8)
-    # from inside the torus hole the culling choice changes what is visible
+    # culling the front faces leaves the inside of the far half of the sphere
     compare(_scene([dl.Object(mesh, material=MAT, shading="gouraud")], cull=cull))
 
 
@@ -160,3 +160,18 @@ def test_mesa_comparison_can_fail():
     mesa = _mesa(scene)
     assert np.mean(np.any(np.abs(ours - mesa) > TOL, axis=-1)) > 0.05
     assert jnp.isfinite(ours).all()
+
+
+def test_floor_through_the_near_plane_is_clipped_as_gl_clips_it():
+    # Vertices between the eye and the near plane (0 < w < near): GL clips the triangles,
+    # difflight drops the fragments in front of the near plane; the frames agree.
+    cam = dl.Camera.look_at((0.0, -1.0, 0.3), (0.0, 2.0, 0.0), (0.0, 0.0, 1.0), fovy=90.0,
+                            near=0.5, far=20.0)
+    obj = dl.Object(dl.plane(8.0, 4), transform=dl.translate((0.0, 3.0, 0.0)), material=MAT,
+                    shading="gouraud")
+    scene = dl.Scene(objects=[obj], lights=(LIGHT,), camera=cam, width=40, height=40,
+                     background=(0.1, 0.2, 0.3, 0.0), raster=dl.RasterSettings(mode="hard"))
+    eye = np.asarray(obj.mesh.vertices) + [0.0, 3.0, 0.0]
+    depth = -(eye @ np.asarray(cam.view)[:3, :3].T + np.asarray(cam.view)[:3, 3])[:, 2]
+    assert np.any((depth > 0) & (depth < 0.5)) and np.all(depth > 0)
+    compare(scene)
