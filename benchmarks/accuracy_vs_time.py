@@ -539,63 +539,71 @@ def _cheapest(points, knob, err_key, budget, time_key):
 
 
 def time_to_reach(p, err):
-    """Seconds (solve, from the iterates) until a fit's parameter error is <= `err`."""
+    """Solve seconds (from the iterates; the one rasterisation apart) until a fit's parameter
+    error is <= `err`, or None."""
     h = p["history_errors"]
     k = next((i + 1 for i, e in enumerate(h) if e <= err), None)
-    return None if k is None else p["prepare_s"] + p["solve_s"] * k / max(len(h), 1)
+    return None if k is None else p["solve_s"] * k / max(len(h), 1)
+
+
+def isolated_errors(points, knob):
+    """Per value of `knob`, its own share of the image error: `sqrt(rmse^2 - floor^2)`, the
+    floor being the knob's best value's RMSE (what the other, fixed defaults cost)."""
+    kp = [p for p in points if p["knob"] == knob]
+    floor = min(p["rmse"] for p in kp)
+    return [(p, float(np.sqrt(max(p["rmse"] ** 2 - floor ** 2, 0.0)))) for p in kp]
 
 
 def recommend(results) -> dict:
-    """From the torus-256 sweeps, per knob: the cheapest measured value within each budget
-    ("preview", "default"; `BUDGETS`) and the most accurate measured value ("exact"); for
-    fitting, the solver reaching the budget first (exact targets) and the cheapest target
-    resolution or schedule whose error (noisy 8-bit targets) is within it."""
+    """Data-driven picks from the torus-256 sweeps (each knob swept alone, so its own share of
+    the error is used, see `isolated_errors`):
+
+    - rendering knobs: the cheapest value whose share is within the budget (`BUDGETS`:
+      preview 4/255, default 1/255 RMSE); "exact": the most accurate value;
+    - silhouette gradients (soft): the soft setting with the smallest geometry-gradient error;
+    - fitting: the solver that reaches the parameter budget first (exact targets), and the
+      cheapest target resolution / schedule within it (noisy 8-bit targets), else the best.
+    """
     pts = results["render"]["torus-256"]["points"]
     fit = results["fit"] or []
     rec = {}
     for level in ("preview", "default", "exact"):
         row = {}
         for knob in RENDER_KNOBS:
-            kp = [p for p in pts if p["knob"] == knob]
-            if not kp:
+            if not any(p["knob"] == knob for p in pts):
                 continue
+            iso = isolated_errors(pts, knob)
             if level == "exact":
-                p = min(kp, key=lambda p: (p["rmse"], p["ms_forward"]))
+                p, e = min(iso, key=lambda pe: (pe[1], pe[0]["ms_forward"]))
             else:
-                p = _cheapest(pts, knob, "rmse", BUDGETS[level][0], "ms_forward")
-            if p is not None:
-                row[knob] = {"value": p["value"], "rmse": p["rmse"], "ms_forward": p["ms_forward"]}
+                ok = [pe for pe in iso if pe[1] <= BUDGETS[level][0]]
+                p, e = min(ok, key=lambda pe: pe[0]["ms_forward"])
+            row[knob] = {"value": p["value"], "own_rmse": e, "rmse": p["rmse"],
+                         "ms_forward": p["ms_forward"]}
         soft = [p for p in pts if p["knob"].startswith("soft") and "grad_err_geometry" in p]
-        if soft:  # soft pays only where silhouettes need gradients: their error decides
-            budget = {"preview": 0.3, "default": 0.1, "exact": 0.0}[level]
-            ok = [p for p in soft if p["grad_err_geometry"] <= budget]
-            p = (min(ok, key=lambda p: p["ms_forward_backward"]) if ok else
-                 min(soft, key=lambda p: (p["grad_err_geometry"], p["ms_forward_backward"])))
+        if soft:
+            p = min(soft, key=lambda p: (p["grad_err_geometry"], p["ms_forward_backward"]))
             st = p["settings"]
-            row["soft (silhouette gradients)"] = {
-                "value": f"sigma={st['sigma']:g} gamma={st['gamma']:g} K={st['candidates']}",
+            row["silhouette gradients"] = {
+                "value": f"soft sigma={st['sigma']:g} gamma={st['gamma']:g} "
+                         f"K={st['candidates']} {st['dtype']}",
                 "grad_err_geometry": p["grad_err_geometry"], "rmse": p["rmse"],
                 "ms_forward_backward": p["ms_forward_backward"]}
-        solvers = [p for p in fit if p["knob"] == "solver"]
-        noisy = [p for p in fit if p["knob"] in ("resolution", "coarse_to_fine")]
-        if solvers:
-            err = BUDGETS[level][1] if level != "exact" else 1e-8
-            reach = [(time_to_reach(p, err), p) for p in solvers]
-            reach = [(t, p) for t, p in reach if t is not None]
-            if reach:
-                t, p = min(reach, key=lambda tp: tp[0])
-                row["fit solver"] = {"value": p["value"], "error": err, "seconds": t,
-                                     "compile_s": p["compile_s"]}
+        err = BUDGETS[level][1] if level != "exact" else 1e-8
+        reach = [(time_to_reach(p, err), p) for p in fit if p["knob"] == "solver"]
+        reach = [(t, p) for t, p in reach if t is not None]
+        if reach:
+            t, p = min(reach, key=lambda tp: tp[0])
+            row["fit solver"] = {"value": p["value"], "error": err, "solve_s": t,
+                                 "steps": p["steps"], "compile_s": p["compile_s"]}
+        noisy = [p for p in fit if p["knob"] in ("resolution", "coarse_to_fine", "views")]
         if noisy:
-            if level == "exact":
-                p = min(noisy, key=lambda p: (p["param_error"], p["solve_s"]))
-            else:
-                ok = [p for p in noisy if p["param_error"] <= BUDGETS[level][1]]
-                p = min(ok, key=lambda p: p["solve_s"] + p["prepare_s"]) if ok else None
-            if p is not None:
-                row["fit targets"] = {"knob": p["knob"], "value": p["value"],
-                                      "param_error": p["param_error"],
-                                      "seconds": p["solve_s"] + p["prepare_s"]}
+            ok = [p for p in noisy if p["param_error"] <= err]
+            p = (min(ok, key=lambda p: p["solve_s"] + p["prepare_s"]) if ok and level != "exact"
+                 else min(noisy, key=lambda p: (p["param_error"], p["solve_s"])))
+            row["fit targets"] = {"knob": p["knob"], "value": p["value"],
+                                  "param_error": p["param_error"], "within_budget": bool(ok),
+                                  "seconds": p["solve_s"] + p["prepare_s"]}
         rec[level] = row
     return rec
 
@@ -639,16 +647,18 @@ def plot_pareto(results, path):
     fit = results["fit"]
     for ki, p in enumerate([p for p in fit if p["knob"] == "solver"]):
         h = p["history_errors"]
-        t = np.arange(1, len(h) + 1) * p["solve_s"] / max(len(h), 1) + p["prepare_s"]
-        ax.plot(t, h, "-", lw=1, color=f"C{ki}", label=f"{p['value']} (exact targets)")
+        t = np.arange(1, len(h) + 1) * p["solve_s"] / max(len(h), 1)
+        ax.plot(t, h, "-" if len(h) > 1 else "*", lw=1, ms=9, color=f"C{ki}",
+                label=f"{p['value']} (exact targets)")
     others = [p for p in fit if p["knob"] in ("tolerance", "resolution", "coarse_to_fine",
                                               "views")]
     for ki, knob in enumerate(dict.fromkeys(p["knob"] for p in others)):
         kp = [p for p in others if p["knob"] == knob]
-        ax.scatter([p["solve_s"] + p["prepare_s"] for p in kp], [p["param_error"] for p in kp],
+        ax.scatter([p["solve_s"] for p in kp], [p["param_error"] for p in kp],
                    marker=markers[(ki + 1) % len(markers)], color="k", s=30, alpha=0.7,
                    label=f"{knob} ({kp[0].get('targets', 'noisy')} targets)")
-    ax.set(xscale="log", yscale="log", xlabel="fit wall time, compile apart (s)",
+    ax.set(xscale="log", yscale="log",
+           xlabel="solve time (s); compile and the one rasterisation apart",
            ylabel="max relative parameter error", title="fitting: parameter error vs time")
     for a in axes:
         a.grid(True, which="both", alpha=0.25)

@@ -11,8 +11,9 @@ gain of specialisation. Two workloads, float32:
   and forward + backward (gradient of the summed image w.r.t. every material and light field).
   Visibility does not depend on lighting; `rasterize` is timed once apart.
 
-Times: median of `--repeats` runs after a first (compiling) call; "compile" is the first call's
-extra time. The machine may be shared: medians, and the load average is recorded.
+Times: every program is compiled first (a first call; "compile" is its extra time), then all
+are called once per round for `--repeats` rounds, interleaved, so every row sees the same
+machine load (the machine is shared); medians (and minima) per program, load average recorded.
 
     python benchmarks/bench_effects.py [--points N] [--repeats R] [--quick]
 
@@ -143,49 +144,37 @@ def material_for(light_set: str) -> dl.Material:
                        shininess=32.0)
 
 
-# --- timing --------------------------------------------------------------------------------
+# --- programs and interleaved timing ----------------------------------------------------------
 
 
-def timed(fn, *args, repeats: int) -> dict:
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
-    first = time.perf_counter() - t0
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    med = statistics.median(times)
-    return {"ms": med * 1e3, "min_ms": min(times) * 1e3, "compile_s": max(first - med, 0.0),
-            "repeats": repeats}
-
-
-def bench_points(light_set, lm_kw, general, n_points, repeats, seed=0) -> dict:
+def _points(n_points, seed=0):
     rng = np.random.default_rng(seed)
-    p = jnp.asarray(rng.uniform(-1, 1, (n_points, 3)).astype(np.float32) + np.float32([0, 0, -3]))
+    p = rng.uniform(-1, 1, (n_points, 3)).astype(np.float32) + np.float32([0, 0, -3])
     nrm = rng.normal(size=(n_points, 3)).astype(np.float32)
     nrm[:, 2] = np.abs(nrm[:, 2])
-    nrm = jnp.asarray(nrm)
+    ff = rng.integers(0, 2, n_points).astype(bool)
+    return jnp.asarray(p), jnp.asarray(nrm), jnp.asarray(ff)
+
+
+def points_program(light_set, lm_kw, general, pts, seed=0):
+    """A zero-argument call of `shade` on the points under the row's lights, and its effects."""
+    p, nrm, ff = pts
     m = material_for(light_set)
-    lights = lights_for(light_set, rng)
+    lights = lights_for(light_set, np.random.default_rng(seed))
     lm = dl.LightModel(**lm_kw)
-    ff = jnp.asarray(rng.integers(0, 2, n_points).astype(bool)) if lm.two_side else None
+    ff = ff if lm.two_side else None
     eff = dl.shade_effects(m, lights, lm)
-    if general:
-        eff = eff.general()
+    eff = eff.general() if general else eff
     fwd = jax.jit(lambda p, n, m, li: dl.shade(eff, p, n, m, li, lm, back_material=m,
                                                front_facing=ff))
-    t = timed(fwd, p, nrm, m, lights, repeats=repeats)
-    out = fwd(p, nrm, m, lights)
-    lit = float(jnp.mean((out[:, :3] > 0.01) & (out[:, :3] < 0.99)))
-    return {**t, "effects": eff.describe(), "ns_per_point": t["ms"] * 1e6 / n_points,
-            "fraction_lit_unclamped": lit}
+    return (lambda: fwd(p, nrm, m, lights)), eff
 
 
-def bench_torus(light_set, lm_kw, general, shading, repeats, frags, seed=0) -> dict:
+def torus_programs(light_set, lm_kw, general, shading, frags, seed=0):
+    """Zero-argument forward and forward + backward calls of `shade_fragments` on torus-256's
+    cached fragments (the gradient of the summed RGB w.r.t. every material and light field)."""
     base = torus_256()
-    rng = np.random.default_rng(seed)
-    lights = lights_for(light_set, rng, centre=(0.0, 0.0, 0.0))
+    lights = lights_for(light_set, np.random.default_rng(seed), centre=(0.0, 0.0, 0.0))
     obj = dataclasses.replace(base.objects[0], material=material_for(light_set),
                               shading=shading)
     scene = _cast(dataclasses.replace(base, objects=(obj,), lights=tuple(lights),
@@ -193,21 +182,37 @@ def bench_torus(light_set, lm_kw, general, shading, repeats, frags, seed=0) -> d
                                       light_space=("world",) * len(lights)), jnp.float32)
     st = dl.scene_structure(scene)
     effects = st.general().shading if general else st.shading
-
     fwd = jax.jit(lambda s, f: dl.shade_fragments(s, f, effects=effects))
 
-    def loss(obj_mat, lights, s, f):
-        s = dataclasses.replace(s, objects=(dataclasses.replace(s.objects[0], material=obj_mat),),
+    def loss(mat, lights, s, f):
+        s = dataclasses.replace(s, objects=(dataclasses.replace(s.objects[0], material=mat),),
                                 lights=lights)
         return jnp.sum(dl.shade_fragments(s, f, effects=effects)[..., :3])
 
     vg = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
-    tf = timed(fwd, scene, frags, repeats=repeats)
-    tb = timed(vg, scene.objects[0].material, scene.lights, scene, frags,
-               repeats=max(3, repeats // 2))
-    img = fwd(scene, frags)
-    return {"forward": tf, "forward+backward": tb, "effects": effects[0].describe(),
-            "mean_rgb": float(jnp.mean(img[..., :3]))}
+    return ((lambda: fwd(scene, frags)),
+            (lambda: vg(scene.objects[0].material, scene.lights, scene, frags)), effects[0])
+
+
+def interleaved(calls: dict, repeats: int) -> dict:
+    """Time every zero-argument call: one first (compiling) call each, then `repeats` rounds
+    that call each once in turn, so all see the same machine load. Median and min per call."""
+    first, times = {}, {k: [] for k in calls}
+    for k, fn in calls.items():
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        first[k] = time.perf_counter() - t0
+    for _ in range(repeats):
+        for k, fn in calls.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn())
+            times[k].append(time.perf_counter() - t0)
+    out = {}
+    for k in calls:
+        med = statistics.median(times[k])
+        out[k] = {"ms": med * 1e3, "min_ms": min(times[k]) * 1e3,
+                  "compile_s": max(first[k] - med, 0.0), "repeats": repeats}
+    return out
 
 
 def main(argv=None):
@@ -223,25 +228,34 @@ def main(argv=None):
 
     base = torus_256()
     frags = dl.rasterize(base)
-    t_raster = timed(dl.rasterize, base, repeats=args.repeats)
-
-    results = []
+    pts = _points(args.points)
+    calls, info = {"rasterize torus-256": lambda: dl.rasterize(base)}, {}
     for name, light_set, lm_kw, with_general in rows:
         for general in (False, True) if with_general else (False,):
-            prog = "general" if general else "specialised"
-            print(f"  {name} ({prog}) ...", file=sys.stderr, flush=True)
-            res = {"row": name, "program": prog,
-                   "shade_points": bench_points(light_set, lm_kw, general, args.points,
-                                                args.repeats),
-                   "torus_phong": bench_torus(light_set, lm_kw, general, "phong",
-                                              args.repeats, frags),
-                   "torus_gouraud": bench_torus(light_set, lm_kw, general, "gouraud",
-                                                args.repeats, frags)}
-            results.append(res)
+            key = (name, "general" if general else "specialised")
+            calls[key + ("shade_points",)], eff = points_program(light_set, lm_kw, general, pts)
+            for shading in ("phong", "gouraud"):
+                f, b, e = torus_programs(light_set, lm_kw, general, shading, frags)
+                calls[key + (f"torus_{shading}", "forward")] = f
+                calls[key + (f"torus_{shading}", "forward+backward")] = b
+            info[key] = {"effects": eff.describe(), "torus_effects": e.describe()}
+    print(f"  timing {len(calls)} programs, {args.repeats} interleaved rounds ...",
+          file=sys.stderr, flush=True)
+    t = interleaved(calls, args.repeats)
 
+    results = []
+    for (name, prog), extra in info.items():
+        res = {"row": name, "program": prog, **extra,
+               "shade_points": t[(name, prog, "shade_points")]}
+        res["shade_points"]["ns_per_point"] = res["shade_points"]["ms"] * 1e6 / args.points
+        for shading in ("phong", "gouraud"):
+            res[f"torus_{shading}"] = {k: t[(name, prog, f"torus_{shading}", k)]
+                                       for k in ("forward", "forward+backward")}
+        results.append(res)
     meta = {**machine_meta(), "dtype": "float32", "points": args.points,
-            "repeats": args.repeats, "torus_rasterize_ms": t_raster["ms"],
-            "torus_rasterize_compile_s": t_raster["compile_s"]}
+            "repeats": args.repeats, "timing": "interleaved rounds, median (min kept too)",
+            "torus_rasterize_ms": t["rasterize torus-256"]["ms"],
+            "torus_rasterize_compile_s": t["rasterize torus-256"]["compile_s"]}
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     with open(args.out, "w") as fh:
         json.dump({"meta": meta, "results": results}, fh, indent=2)

@@ -130,6 +130,37 @@ def run(label, scene, target, repeats, **kw):
     return row
 
 
+ROBUST_CASES = ((5.0, 120.0), (3.0, 128.0), (100.0, 2.0), (60.0, 1.0), (20.0, 60.0))
+
+
+def robustness(scene, target_scene):
+    """Where the warm start helps: LM with and without it from far-off shininess starts
+    (true, start), the colours from the same wrong start."""
+    import equinox as eqx
+    out = []
+    print("  warm start robustness (true shininess, start shininess): max rel. error, steps, "
+          "solve s", flush=True)
+    for true_s, start_s in ROBUST_CASES:
+        truth = eqx.tree_at(lambda m: m.shininess, TRUTH, jnp.asarray(true_s))
+        start = eqx.tree_at(lambda m: m.shininess, START, jnp.asarray(start_s))
+        tgt = np.asarray(dl.render(with_material(target_scene, truth)))
+        t = np.concatenate([np.asarray(truth.ambient)[:3], np.asarray(truth.diffuse)[:3],
+                            np.asarray(truth.specular)[:3], [true_s]])
+        row = dict(true_shininess=true_s, start_shininess=start_s)
+        for ws in (False, True):
+            r = fitting.fit(with_material(scene, start), tgt, warm_start=ws, uncertainty=False,
+                            rms_tol=None)
+            err = float(np.max(np.abs(r.param_history[-1] - t) / np.abs(t)))
+            row[f"warm_{ws}"] = dict(error=err, steps=r.steps, result=r.result,
+                                     solve_s=r.solve_time)
+        print(f"    ({true_s:g}, {start_s:g}): cold {row['warm_False']['error']:.1e} "
+              f"{row['warm_False']['steps']} {row['warm_False']['solve_s']:.2f}; warm "
+              f"{row['warm_True']['error']:.1e} {row['warm_True']['steps']} "
+              f"{row['warm_True']['solve_s']:.2f}", flush=True)
+        out.append(row)
+    return out
+
+
 def _fmt(x, nd=3):
     if x is None:
         return "not reached"
@@ -184,6 +215,7 @@ def main(argv=None):
     uncertainty_s = (min(t for f, t in unc if f) - min(t for f, t in unc if not f))
     print(f"  standard errors and undetermined combinations (Jacobian + QR after the loop): "
           f"{uncertainty_s:.3f} s", flush=True)
+    robust = robustness(scene, target_scene=scene)
     if not rows or not any(r["solver"] == "lm" for r in rows) or not any(
             r["solver"] == "adam" for r in rows):
         print("(lm and adam are both needed for the targets; partial run)")
@@ -212,7 +244,8 @@ def main(argv=None):
         lm["steps_to_1e-4"] is not None and lm["steps_to_1e-4"] <= 15
         and lm["time_to_1e-4_clean_s"] is not None and lm["time_to_1e-4_clean_s"] < 1.0
         and ratio is not None and ratio >= 20.0)
-    info = dict(uncertainty_s=uncertainty_s, scene=f"torus-256 ({scene.width}x{scene.height}, phong, hard)", dtype=a.dtype,
+    info = dict(uncertainty_s=uncertainty_s,
+                scene=f"torus-256 ({scene.width}x{scene.height}, phong, hard)", dtype=a.dtype,
                 platform=jax.devices()[0].platform, device=str(jax.devices()[0]),
                 cpu_count=os.cpu_count(), python=platform.python_version(),
                 jax=jax.__version__, load_average=os.getloadavg(),
@@ -220,7 +253,8 @@ def main(argv=None):
                 start=[0.5, 0.5, 0.5, 0.3, 0.5, 0.8, 0.1, 0.2, 0.1, 8.0])
     os.makedirs(os.path.dirname(a.out), exist_ok=True)
     with open(a.out, "w") as f:
-        json.dump(dict(info=info, targets=targets, runs=rows), f, indent=1)
+        json.dump(dict(info=info, targets=targets, runs=rows, warm_start_robustness=robust), f,
+                  indent=1)
 
     print()
     print("| solver | compile (s) | steps | result | final error | solve (s) | "
@@ -231,6 +265,16 @@ def main(argv=None):
               f"{r['final_error']:.1e} | {r['solve_s_clean']:.3f} | "
               f"{_fmt(r['time_to_1e-3_clean_s'])} | {_fmt(r['time_to_1e-4_clean_s'])} | "
               f"{_fmt(r['steps_to_1e-4'])} |")
+    print()
+    print("| true shininess | start shininess | LM cold: error / steps / s | "
+          "LM warm start: error / steps / s |")
+    print("|---|---|---|---|")
+    for row in robust:
+        c, w = row["warm_False"], row["warm_True"]
+        print(f"| {row['true_shininess']:g} | {row['start_shininess']:g} | "
+              f"{c['error']:.1e} / {c['steps']} / {c['solve_s']:.2f} | "
+              f"{w['error']:.1e} / {w['steps']} / {w['solve_s']:.2f} |")
+    print(f"standard errors after the loop (Jacobian + QR): {uncertainty_s:.3f} s")
     print()
     print(f"{lm['label']} (the fastest LM to 1e-4): {lm['steps_to_1e-4']} steps and "
           f"{_fmt(lm['time_to_1e-4_clean_s'])} s to 1e-4 (targets <= 15 steps, < 1 s); "

@@ -9,9 +9,10 @@ Measured (median wall time of repeated calls after a warm-up call that compiles)
 - `reshade_fwd_bwd`: `jax.jit(jax.value_and_grad(loss))(material, light, fragments)`, the hot
   path of material fitting (fragments cached, passed in).
 - `fwd_bwd_vertices`: value and gradient w.r.t. the mesh vertices (`jax.value_and_grad`).
-- `peak_rss_mib`: peak resident memory of a fresh process that runs the configuration
-  (`resource.getrusage(...).ru_maxrss`), beside the same for a process that only imports jax
-  and difflight (`baseline_rss_mib`).
+- `peak_rss_mib`: peak resident memory (VmHWM of /proc/self/status; `ru_maxrss` would include
+  the parent's memory, which Linux carries across fork + exec) of a fresh process that runs
+  the configuration, beside the same for a process that only imports jax and difflight and
+  runs one tiny op (`baseline_rss_mib`).
 
 Configurations: hard / soft x Gouraud / Phong at 256 x 256; Phong at 512 x 512; the 102,400
 face torus at 512 x 512; and a sweep of the torus' tessellation at fixed 256 x 256 pixels
@@ -130,22 +131,47 @@ def configs(quick: bool):
     return out
 
 
+def vm_hwm_kib() -> int:
+    """Peak resident set of this process (kiB), from /proc/self/status."""
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    raise RuntimeError("no VmHWM in /proc/self/status")
+
+
 def peak_memory(cfg) -> float:
     """Peak RSS (MiB) of a fresh process running `cfg` (its parts)."""
-    code = ("import json, sys, resource; import bench_render as b; cfg = json.loads(sys.argv[1]);"
-            " b.run_config(cfg, cfg['parts']);"
-            " print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    code = ("import json, sys; import bench_render as b; cfg = json.loads(sys.argv[1]);"
+            " b.run_config(cfg, cfg['parts']); print(b.vm_hwm_kib())")
     res = subprocess.run([sys.executable, "-c", code, json.dumps(cfg)], cwd=HERE,
                          capture_output=True, text=True, check=True)
     return int(res.stdout.strip().splitlines()[-1]) / 1024.0
 
 
 def baseline_memory() -> float:
-    code = ("import resource, jax, jax.numpy as jnp; import difflight; jnp.ones(3).block_until_"
-            "ready(); print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
-    res = subprocess.run([sys.executable, "-c", code], cwd=os.path.dirname(HERE),
-                         capture_output=True, text=True, check=True)
+    code = ("import jax.numpy as jnp; import bench_render as b; jnp.ones(3).block_until_ready();"
+            " print(b.vm_hwm_kib())")
+    res = subprocess.run([sys.executable, "-c", code], cwd=HERE, capture_output=True,
+                         text=True, check=True)
     return int(res.stdout.strip().splitlines()[-1]) / 1024.0
+
+
+def memory_only():
+    path = os.path.join(HERE, "results", "render.json")
+    with open(path) as fh:
+        result = json.load(fh)
+    by_name = {c["name"]: c for c in configs(True)}
+    for r in result["rows"]:
+        cfg = by_name.get(r["name"])
+        if cfg is not None and cfg.get("memory"):
+            r["peak_rss_mib"] = peak_memory(cfg)
+            print(r["name"], r["peak_rss_mib"], flush=True)
+    result["baseline_rss_mib"] = baseline_memory()
+    with open(path, "w") as fh:
+        json.dump(result, fh, indent=2)
+    print(table(result["rows"]))
+    print(f"\nbaseline RSS: {result['baseline_rss_mib']:.0f} MiB")
 
 
 def _fmt(v):
@@ -168,7 +194,11 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="skip the faces sweep")
     ap.add_argument("--no-memory", action="store_true", help="skip the subprocess memory runs")
+    ap.add_argument("--memory-only", action="store_true",
+                    help="only the peak-memory runs (merged into an existing render.json)")
     args = ap.parse_args()
+    if args.memory_only:
+        return memory_only()
     rows = []
     for cfg in configs(args.quick):
         t0 = time.perf_counter()

@@ -246,7 +246,8 @@ def main(argv=None):
             hand = r["hand_flops"]["per_point_per_light"]
             xla = row.get("xla_flops_per_point_per_light", float("nan"))
             print(f"| {r['scene']} | {r['program']} | {kind} | {row['median_s'] * 1e3:.1f} | "
-                  f"{row['cpu_median_s'] * 1e3:.1f} | {row['compile_s']:.2f} | {row['ns_per_point_per_light']:.2f} | "
+                  f"{row['cpu_median_s'] * 1e3:.1f} | {row['compile_s']:.2f} | "
+                  f"{row['ns_per_point_per_light']:.2f} | "
                   f"{hand:.0f} | {xla:.0f} | {row['gflops_hand']:.2f} |")
     print("\nHand FLOPs are the scene's forward equation (also for the general program and for "
           "forward+grad: useful work per second); XLA's count what the compiled program does, "

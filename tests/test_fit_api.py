@@ -271,6 +271,7 @@ def test_repeated_fits_compile_once_on_points(points_target):
     assert dl.trace_count("fit") == n0 + 1
 
 
+@pytest.mark.slow
 def test_light_colour_fit_on_points():
     truth = sphere_scene(PLASTIC, lights=[white_point(diffuse=(0.9, 0.7, 0.5, 1))])
     tgt = points_backend().render(truth)

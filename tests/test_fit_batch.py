@@ -7,8 +7,15 @@ import textwrap
 
 import numpy as np
 import pytest
-from fit_scenes import (MATTE, METAL, PLASTIC, WRONG, material_rel_error, points_backend,
-                        sphere_scene)
+from fit_scenes import (
+    MATTE,
+    METAL,
+    PLASTIC,
+    WRONG,
+    material_rel_error,
+    points_backend,
+    sphere_scene,
+)
 
 import difflight as dl
 import fitting
@@ -31,6 +38,7 @@ def test_batch_of_materials_from_images():
     assert np.max(material_rel_error(again[0], MATERIALS[2])) < 1e-3
 
 
+@pytest.mark.slow
 def test_batch_matches_single_fits_and_reports_per_item():
     be = points_backend()
     tgts = [np.asarray(be.render(sphere_scene(m))) for m in (PLASTIC, MATTE)]

@@ -103,7 +103,7 @@ def test_cone_edge_outside_the_image_leaves_the_cutoff_undetermined():
     np.testing.assert_allclose(r.value("lights[0].spot_exponent"), 10.0, rtol=1e-4)
 
 
-# --- the ambiguity ---------------------------------------------------------------------------------
+# --- the ambiguity -------------------------------------------------------------------------
 
 _GREY = jnp.asarray([0.3, 0.3, 0.3, 1.0])
 _FREE = ["lights[0].diffuse", "material.diffuse"]
@@ -150,6 +150,7 @@ def test_a_second_view_with_a_known_light_resolves_it():
                                    rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_views_as_functions_of_the_scene():
     """A second camera given as a function of the fitted scene."""
     cam2 = dl.Camera.look_at((3.0, 0.0, 1.0))

@@ -7,8 +7,15 @@ tests reuse the Phong / hard one (same structure), so they cost only their solve
 
 import numpy as np
 import pytest
-from fit_scenes import (MATTE, METAL, PLASTIC, WRONG, WRONG_FOR_METAL, material_rel_error,
-                        sphere_scene)
+from fit_scenes import (
+    MATTE,
+    METAL,
+    PLASTIC,
+    WRONG,
+    WRONG_FOR_METAL,
+    material_rel_error,
+    sphere_scene,
+)
 
 import difflight as dl
 import fitting
@@ -94,6 +101,7 @@ def test_repeated_fits_of_one_structure_compile_once():
     assert dl.trace_count("fit") == n
 
 
+@pytest.mark.slow
 def test_warm_start_then_lm_recovers_plastic():
     tgt = _target(PLASTIC)
     r = fitting.fit(sphere_scene(WRONG), tgt, warm_start=True)

@@ -19,7 +19,6 @@ spot cone; an attenuated light exactly at the vertex), with both values stated.
 """
 
 import equinox as eqx
-import jax
 import numpy as np
 import pytest
 from helpers import (
