@@ -206,13 +206,13 @@ def test_perspective_correct_interpolation():
     eye = np.asarray(mesh.vertices) @ np.asarray(cam.view)[:3, :3].T + np.asarray(cam.view)[:3, 3]
     f = np.asarray(mesh.faces)[np.asarray(fr.face[..., 0])]
     p = np.einsum("hwc,hwcd->hwd", np.asarray(fr.bary[..., 0, :]), eye[f])
-    clip = np.concatenate([p, np.ones_like(p[..., :1])], -1) @ np.asarray(cam.projection).T
-    x = (clip[..., 0] / clip[..., 3] + 1) * 10
-    y = (clip[..., 1] / clip[..., 3] + 1) * 10
+    clip = np.concatenate([p, np.ones_like(p[..., :1])], -1)[cov] @ np.asarray(cam.projection).T
+    x = (clip[:, 0] / clip[:, 3] + 1) * 10
+    y = (clip[:, 1] / clip[:, 3] + 1) * 10
     cols, rows = np.meshgrid(np.arange(20) + 0.5, 20 - np.arange(20) - 0.5)
     assert cov.mean() > 0.2
-    np.testing.assert_allclose(x[cov], cols[cov], atol=1e-9)
-    np.testing.assert_allclose(y[cov], rows[cov], atol=1e-9)
+    np.testing.assert_allclose(x, cols[cov], atol=1e-9)
+    np.testing.assert_allclose(y, rows[cov], atol=1e-9)
 
 
 # --- caching and tracing ----------------------------------------------------------------------
