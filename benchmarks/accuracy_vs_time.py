@@ -677,7 +677,8 @@ def markdown(results) -> str:
     for name, r in results["render"].items():
         lines += [f"\n**{name}** (reference: {r['reference']['label']})\n",
                   "| knob | value | RMSE | max err | fwd ms | fwd+bwd ms | grad err (shading) "
-                  "| grad err (geometry) | compile s |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+                  "| grad err (geometry) | compile s |",
+                  "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
         for p in r["points"]:
             lines.append(f"| {p['knob']} | {p['value']} | {p['rmse']:.2e} | {p['max_err']:.2e} | "
                          f"{p['ms_forward']:.1f} | {p.get('ms_forward_backward', float('nan')):.1f}"

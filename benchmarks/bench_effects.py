@@ -54,13 +54,35 @@ def cpu_model() -> str:
     return platform.processor() or "unknown CPU"
 
 
+def code_version() -> dict:
+    """The commit and a hash of difflight's and fitting's sources as measured (others may be
+    editing the tree between commits)."""
+    import hashlib
+    import subprocess
+
+    root = os.path.dirname(HERE)
+    h = hashlib.sha256()
+    for pkg in ("difflight", "fitting"):
+        folder = os.path.join(root, pkg)
+        for name in sorted(os.listdir(folder)) if os.path.isdir(folder) else []:
+            if name.endswith(".py"):
+                with open(os.path.join(folder, name), "rb") as f:
+                    h.update(name.encode() + f.read())
+    try:
+        commit = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"],
+                                capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):  # pragma: no cover
+        commit = ""
+    return {"git_commit": commit, "sources_sha256": h.hexdigest()[:16]}
+
+
 def machine_meta() -> dict:
     dev = jax.devices()[0]
     return {"jax": jax.__version__, "device": f"{dev.platform}: {dev.device_kind}",
             "cpu_model": cpu_model(), "cpu_count": os.cpu_count(),
             "python": platform.python_version(),
             "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
-            "gpu": "none lent to this task: CPU run only"}
+            "gpu": "none lent to this task: CPU run only", **code_version()}
 
 
 def torus_256(dtype=jnp.float32, **kw):
@@ -123,7 +145,7 @@ def lights_for(name: str, rng, centre=(0.0, 0.0, -3.0)):
 
 ROWS = [
     # (row name, light set, light model switches, also time the general program)
-    ("1 directional, diffuse only", "1 directional no spec", {}, True),
+    ("1 directional, no specular", "1 directional no spec", {}, True),
     ("8 directional, no specular", "8 directional no spec", {}, True),
     ("8 directional, specular", "8 directional", {}, False),
     ("8 point, specular", "8 point", {}, True),
@@ -133,7 +155,7 @@ ROWS = [
     ("8 spot, attenuated, specular", "8 spot", {}, True),
     ("8 spot, attenuated, specular, two-sided", "8 spot", {"two_side": True}, False),
 ]
-QUICK_ROWS = {"1 directional, diffuse only", "8 directional, no specular",
+QUICK_ROWS = {"1 directional, no specular", "8 directional, no specular",
               "8 spot, attenuated, specular"}
 
 

@@ -172,8 +172,10 @@ def shade_effects(materials: Material | Sequence[Material], lights: Sequence[Lig
         free_lights = [()] * len(lights)
     les = tuple(light_effects(li, materials, free=fr, material_free=material_free)
                 for li, fr in zip(lights, free_lights, strict=True))
-    emission = any(_maybe_nonzero(m.emission, "emission" in material_free, _RGB) for m in materials)
-    global_ambient = _maybe_nonzero(light_model.ambient, "ambient" in light_model_free, _RGB) and any(
+    emission = any(_maybe_nonzero(m.emission, "emission" in material_free, _RGB)
+                   for m in materials)
+    global_ambient = _maybe_nonzero(light_model.ambient, "ambient" in light_model_free,
+                                    _RGB) and any(
         _maybe_nonzero(m.ambient, "ambient" in material_free, _RGB) for m in materials)
     return ShadeEffects(lights=les, emission=emission, global_ambient=global_ambient,
                         local_viewer=light_model.local_viewer,

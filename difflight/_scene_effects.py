@@ -113,9 +113,10 @@ def scene_structure(scene, free: Collection[str] = ()) -> SceneEffects:
     r = scene.raster
     objs = tuple(ObjectEffects(shading=o.shading, lighting=e)
                  for o, e in zip(scene.objects, lighting, strict=True))
+    k = 1 if r.mode == "hard" else r.candidates  # hard mode keeps only the visible face
     return SceneEffects(objects=objs, mode=r.mode, cull=r.cull, front_face=r.front_face,
-                        samples=r.samples, candidates=1 if r.mode == "hard" else r.candidates, width=scene.width,
-                        height=scene.height, visibility_fixed=visibility_fixed(free))
+                        samples=r.samples, candidates=k, width=scene.width, height=scene.height,
+                        visibility_fixed=visibility_fixed(free))
 
 
 def general_scene_effects(scene) -> tuple[ShadeEffects, ...]:

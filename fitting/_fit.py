@@ -336,6 +336,11 @@ def solve_core(st: Structure, cfg: Config, solver, data: dict, z0):
         if J.shape[0] < n_local:
             J = jnp.concatenate([J, jnp.zeros((n_local - J.shape[0], n_local), J.dtype)])
         out["R"] = jnp.linalg.qr(J, mode="r")
+        # Residuals no parameter can move (background, masked or saturated pixels) carry no
+        # information: they count neither as degrees of freedom nor in the noise estimate.
+        live = jnp.any(J[: r.shape[0]] != 0, axis=1)
+        out["m_live"] = jnp.sum(live)
+        out["rss_live"] = jnp.sum(jnp.where(live, r * r, 0.0))
         out["G"] = jax.jacfwd(lambda d: _flat(F.local_to_scene(st.params, x, d)))(zero)
     return out
 
@@ -385,8 +390,8 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
         message = extra_message(name) + f" (RMS {rms:.3g} > rms_tol {rms_tol:.3g})"
     warnings: list[str] = []
     if "R" in out:
-        unc = analyse(out["R"], out["G"], F.local_scales(params, xs), rss, m, params,
-                      noise=noise)
+        unc = analyse(out["R"], out["G"], F.local_scales(params, xs), float(out["rss_live"]),
+                      int(out["m_live"]), params, noise=noise)
         stderr, und, sigma = unc.stderr, unc.undetermined, unc.sigma
         warnings += unc.warnings()
         combos = [c[0] for c in unc.combinations]

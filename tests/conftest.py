@@ -3,7 +3,11 @@
 import os
 import sys
 
-import jax
+# The suite is dominated by XLA compile time, not run time: compile with fewer optimisation
+# passes (also inherited by the command-line tests' subprocesses and the notebooks' kernels).
+os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
