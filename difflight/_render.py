@@ -26,7 +26,7 @@ from ._tracing import count_trace
 __all__ = ["render", "shade_fragments", "scene_effects", "rasterize"]
 
 _MATERIAL_PATH = re.compile(r"^(?:objects\[(\d+)\]\.)?(material|back_material)\.(\w+)")
-_LIGHT_PATH = re.compile(r"^lights\[(\d+)\]\.(\w+)")
+_LIGHT_PATH = re.compile(r"^(?:lights\[(\d+)\]|light)\.(\w+)")  # "light.X" is lights[0]
 _LIGHT_MODEL_PATH = re.compile(r"^light_model\.(\w+)")
 
 
@@ -43,7 +43,7 @@ def _parse_free(scene, free: Collection[str]):
                 raise ValueError(f"free path {path!r}: the scene has {n_obj} objects")
             mat_free[i].add(m.group(3))
         elif m := _LIGHT_PATH.match(path):
-            j = int(m.group(1))
+            j = int(m.group(1) or 0)
             if j >= n_light:
                 raise ValueError(f"free path {path!r}: the scene has {n_light} lights")
             light_free[j].add(m.group(2))
