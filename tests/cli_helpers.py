@@ -73,3 +73,17 @@ def assert_bad_input(r: Run, *words: str) -> None:
     assert r.stdout.strip() == "", str(r)
     for w in words:
         assert w in lines[0], f"{w!r} not in the message\n{r}"
+
+
+def assert_main_refuses(main, args: list[str], capsys, *words: str) -> None:
+    """In-process `main(args)` exits 2 with one stderr line containing `words`, nothing on stdout."""
+    try:
+        code = main(args)
+    except SystemExit as e:                     # argparse's usage errors
+        code = e.code
+    out, err = capsys.readouterr()
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and out == "", err
+    for w in words:
+        assert w in lines[0], f"{w!r} not in {lines[0]!r}"

@@ -10,7 +10,7 @@ import shutil
 
 import numpy as np
 import pytest
-from cli_helpers import assert_bad_input, run, run_many, snapshot
+from cli_helpers import assert_bad_input, assert_main_refuses, run, run_many, snapshot
 from scene_cases import BAD_SCENES, START_MATERIAL, base_doc, make_bad, write_doc
 
 import difflight as dl
@@ -360,16 +360,7 @@ def test_bad_input_is_one_line_and_writes_nothing(bad_dir):
 def test_more_bad_input(args, words, bad_dir, capsys, monkeypatch):
     monkeypatch.chdir(bad_dir)
     before = snapshot(bad_dir)
-    try:
-        code = main(args)
-    except SystemExit as e:                     # argparse's usage errors
-        code = e.code
-    out, err = capsys.readouterr()
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and out == "", err
-    for w in words:
-        assert w in lines[0], f"{w!r} not in {lines[0]!r}"
+    assert_main_refuses(main, args, capsys, *words)
     assert snapshot(bad_dir) == before
     assert not os.path.exists(bad_dir / "x")    # not even the demo folder
 
