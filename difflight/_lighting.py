@@ -36,7 +36,7 @@ from ._numerics import (
 from ._params import Light, LightModel, Material
 from ._tracing import count_trace
 
-__all__ = ["shade_points", "shade", "select_material", "light_contribution"]
+__all__ = ["shade_points", "shade", "select_material", "light_contribution", "light_terms"]
 
 Vec3 = tuple[Array, Array, Array]
 
@@ -88,12 +88,15 @@ def _spot_factor(light: Light, L: Vec3, softness: float) -> Array:
     return inner * cone
 
 
-def light_contribution(le: LightEffects, light: Light, V: Vec3, n: Vec3, E: Vec3 | None,
-                       m: Material, effects: ShadeEffects) -> Vec3:
-    """(R, G, B) of one light at each point: `att * spot * (ambient + diffuse + specular)`.
+def light_terms(le: LightEffects, light: Light, V: Vec3, n: Vec3, E: Vec3 | None,
+                effects: ShadeEffects):
+    """The material-free scalars of one light at each point: `(amb, diff, spec_x, spec_gate)`.
 
-    `V`, `n`: the points and unit normals as (x, y, z) component arrays; `E` the unit eye
-    direction likewise, or None for GL's infinite viewer (0, 0, 1).
+    The light's contribution is `k_a a_i amb + k_d d_i diff + k_s s_i spec_gate spec_x^s_m`
+    (per channel), with `amb = att * spot`, `diff = att * spot * max(n.L, 0)`,
+    `spec_x = max(n.H, 0)` (or `max(R.E, 0)` for Phong's model) and `spec_gate = att * spot`
+    where `n.L > 0` (GL's `f_i`), else 0. A term the effects leave out is None; `amb` is also
+    None when the light has neither attenuation nor a spot (the weight is 1).
     """
     p = light.position
     xyz, w = _split(p[..., :3]), p[..., 3]
@@ -125,12 +128,12 @@ def light_contribution(le: LightEffects, light: Light, V: Vec3, n: Vec3, E: Vec3
         spot = _spot_factor(light, L, effects.spot_softness)
         factor = spot if factor is None else factor * spot
 
-    terms = []
+    amb = diff = spec_x = spec_gate = None
     if le.ambient:
-        terms.append((m.ambient, light.ambient, None))
+        amb = factor
     ndl = _dot(n, L)
     if le.diffuse:
-        terms.append((m.diffuse, light.diffuse, positive_part(ndl)))
+        diff = positive_part(ndl) if factor is None else positive_part(ndl) * factor
     if le.specular:
         if effects.specular_model == "phong":
             R = tuple(2.0 * ndl * nc - lc for nc, lc in zip(n, L))
@@ -140,20 +143,31 @@ def light_contribution(le: LightEffects, light: Light, V: Vec3, n: Vec3, E: Vec3
                                 tuple(a + b for a, b in zip(L, E)))
             x = _dot(n, H)
         # f_i: no highlight on a side facing away from the light.
-        s = jnp.where(ndl > 0, safe_pow(positive_part(x), m.shininess), 0.0)
-        terms.append((m.specular, light.specular, s))
-    # Per point, each term's scalar weight with att * spot folded in; the channels share them.
-    weights = []
-    for _, _, weight in terms:
-        if weight is None:
-            weight = factor
-        elif factor is not None:
-            weight = weight * factor
-        weights.append(weight)
+        spec_x = positive_part(x)
+        spec_gate = jnp.where(ndl > 0, 1.0 if factor is None else factor, 0.0)
+    return amb, diff, spec_x, spec_gate
+
+
+def light_contribution(le: LightEffects, light: Light, V: Vec3, n: Vec3, E: Vec3 | None,
+                       m: Material, effects: ShadeEffects) -> Vec3:
+    """(R, G, B) of one light at each point: `att * spot * (ambient + diffuse + specular)`.
+
+    `V`, `n`: the points and unit normals as (x, y, z) component arrays; `E` the unit eye
+    direction likewise, or None for GL's infinite viewer (0, 0, 1).
+    """
+    amb, diff, spec_x, spec_gate = light_terms(le, light, V, n, E, effects)
+    # Per point, each term's scalar weight (att * spot folded in); the channels share them.
+    terms = []
+    if le.ambient:
+        terms.append((m.ambient, light.ambient, amb))
+    if le.diffuse:
+        terms.append((m.diffuse, light.diffuse, diff))
+    if le.specular:
+        terms.append((m.specular, light.specular, spec_gate * safe_pow(spec_x, m.shininess)))
     rgb = []
     for c in range(3):
         total = 0.0
-        for (mat, lit, _), weight in zip(terms, weights):
+        for mat, lit, weight in terms:
             k = mat[..., c] * lit[..., c]
             total = total + (k if weight is None else weight * k)
         rgb.append(total)

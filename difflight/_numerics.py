@@ -120,10 +120,25 @@ def safe_pow(x: ArrayLike, s: ArrayLike) -> Array:
     """
     x = jnp.asarray(x)
     s = jnp.asarray(s)
-    ok = x > tiny(float_dtype(x, s))
-    safe_x = jnp.where(ok, x, 1.0)
+    log_x, ok = safe_log_base(x, float_dtype(x, s))
+    return pow_from_log(log_x, ok, s)
+
+
+def safe_log_base(x: ArrayLike, dtype=None) -> tuple[Array, Array]:
+    """`(log x, x > tiny)` with `log x` replaced by 0 where `x <= tiny`: the half of
+    `safe_pow` that does not depend on the exponent (precompute it when only `s` changes:
+    a float64 `log` costs several times an `exp` on XLA:CPU)."""
+    x = jnp.asarray(x)
+    ok = x > tiny(dtype or float_dtype(x))
+    return jnp.log(jnp.where(ok, x, 1.0)), ok
+
+
+def pow_from_log(log_x: ArrayLike, ok: ArrayLike, s: ArrayLike) -> Array:
+    """`safe_pow(x, s)` from `safe_log_base(x)`: `exp(s log x)`, GL's `0 ** 0 = 1`, `0 ** s = 0`
+    (both partial derivatives 0 there)."""
+    s = jnp.asarray(s)
     at_zero = jnp.where(s == 0, 1.0, 0.0)
-    return jnp.where(ok, jnp.exp(s * jnp.log(safe_x)), at_zero)
+    return jnp.where(ok, jnp.exp(s * log_x), at_zero)
 
 
 def safe_atan2(y: ArrayLike, x: ArrayLike) -> Array:

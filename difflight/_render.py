@@ -3,6 +3,9 @@
 - `rasterize(scene) -> Fragments`: visibility (see `_raster.py`); depends on geometry only.
 - `shade_fragments(scene, fragments)`: lighting, compositing and the box filter on cached
   visibility (the hot path of material fitting: no visibility is recomputed).
+- `lighting_terms(scene, fragments)` / `shade_terms(scene, fragments, terms)`: the same with
+  the geometry and lights also held: the terms are computed once, then only materials change
+  (the hot path of fitting materials alone; `_terms.py`).
 - `render(scene) == shade_fragments(scene, rasterize(scene))`.
 - `scene_effects(scene, free)`: the static lighting effects of each object.
 
@@ -20,10 +23,11 @@ from jaxtyping import Array, Float
 
 from ._effects import ShadeEffects, shade_effects
 from ._raster import Fragments, rasterize
-from ._shading import composite
+from ._shading import SceneTerms, composite, scene_terms
 from ._tracing import count_trace
 
-__all__ = ["render", "shade_fragments", "scene_effects", "rasterize"]
+__all__ = ["render", "shade_fragments", "scene_effects", "rasterize", "lighting_terms",
+           "shade_terms"]
 
 _MATERIAL_PATH = re.compile(r"^(?:objects\[(\d+)\]\.)?(material|back_material)\.(\w+)")
 _LIGHT_PATH = re.compile(r"^(?:lights\[(\d+)\]|light)\.(\w+)")  # "light.X" is lights[0]
@@ -100,6 +104,24 @@ def shade_fragments(scene, fragments: Fragments, *,
     geometry, camera and raster settings. `effects`: one `ShadeEffects` per object (default
     `scene_effects(scene)`).
     """
+    _check_fragments(scene, fragments)
+    effects = scene_effects(scene) if effects is None else _check_effects(scene, effects)
+    return _shade_compiled(scene, fragments, effects)
+
+
+@eqx.filter_jit
+def _terms_compiled(scene, fragments: Fragments, effects):
+    count_trace("lighting_terms")
+    return scene_terms(scene, fragments, effects)
+
+
+@eqx.filter_jit
+def _shade_terms_compiled(scene, fragments: Fragments, terms, effects):
+    count_trace("shade_terms")
+    return composite(scene, fragments, effects, terms)
+
+
+def _check_fragments(scene, fragments: Fragments):
     S = scene.raster.samples
     want = (scene.height * S, scene.width * S)
     if tuple(fragments.face.shape[:2]) != want or fragments.samples != S:
@@ -108,8 +130,38 @@ def shade_fragments(scene, fragments: Fragments, *,
     if len(fragments.face_offsets) != len(scene.objects) + 1:
         raise ValueError(f"fragments have {len(fragments.face_offsets) - 1} objects, the scene "
                          f"{len(scene.objects)}; rasterize this scene")
+
+
+def lighting_terms(scene, fragments: Fragments, *,
+                   effects: tuple[ShadeEffects, ...] | None = None) -> SceneTerms:
+    """Everything of the lighting of cached `fragments` but the materials, per object.
+
+    GL's colour is affine in the material colours and a power in the shininess (`_terms.py`):
+    these terms (ambient, diffuse and per-light specular factors at each object's shading
+    points: vertices for flat and Gouraud, pixels for Phong) are all `shade_terms` needs to
+    re-shade the scene with other materials. Valid while geometry, camera, lights, light model
+    and raster settings stay as they are; pass the `effects` the materials will need
+    (`scene_effects(scene, free=...)`: a term the start material does not use, e.g. specular
+    with k_s = 0, is otherwise left out).
+    """
+    _check_fragments(scene, fragments)
     effects = scene_effects(scene) if effects is None else _check_effects(scene, effects)
-    return _shade_compiled(scene, fragments, effects)
+    return _terms_compiled(scene, fragments, effects)
+
+
+def shade_terms(scene, fragments: Fragments, terms: SceneTerms, *,
+                effects: tuple[ShadeEffects, ...] | None = None) -> Float[Array, "H W 4"]:
+    """`shade_fragments(scene, fragments)` from `lighting_terms` of a scene that differs from
+    `scene` only in its materials: only the materials of `scene` are read (its geometry,
+    camera and lights are those the terms hold). Same `effects` as the terms were made with.
+    """
+    _check_fragments(scene, fragments)
+    effects = scene_effects(scene) if effects is None else _check_effects(scene, effects)
+    if not isinstance(terms, SceneTerms) or len(terms.objects) != len(scene.objects):
+        n = len(terms.objects) if isinstance(terms, SceneTerms) else "no"
+        raise ValueError(f"terms hold {n} object(s), the scene has {len(scene.objects)}; make "
+                         "them with lighting_terms(scene, fragments)")
+    return _shade_terms_compiled(scene, fragments, terms, effects)
 
 
 def render(scene, *, effects: tuple[ShadeEffects, ...] | None = None) -> Float[Array, "H W 4"]:

@@ -22,6 +22,8 @@ samples of each pixel are averaged (a box filter).
 
 from __future__ import annotations
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -30,8 +32,10 @@ from ._effects import ShadeEffects
 from ._lighting import shade
 from ._normals import face_normals, vertex_normals
 from ._raster import Fragments
+from ._terms import apply_material, light_terms_at
 
-__all__ = ["eye_geometry", "shade_object", "composite"]
+__all__ = ["eye_geometry", "shade_object", "object_terms", "shade_object_terms", "scene_terms",
+           "SceneTerms", "slot_colours", "composite"]
 
 
 def eye_geometry(scene, obj):
@@ -49,11 +53,64 @@ def eye_geometry(scene, obj):
     return pos, normals @ nmat.T, nmat
 
 
-def _lit(effects, pos, nrm, obj, lights, light_model, front: bool):
-    """Colours of points lit as front (or back) faces, whatever the effects' two_side."""
-    ff = jnp.full(pos.shape[:-1], front)
-    return shade(effects, pos, nrm, obj.material, lights, light_model,
-                 back_material=obj.back_material, front_facing=ff)
+def _points(scene, obj, lf, bary):
+    """The points an object is lit at, per its shading mode, as (positions, normals, sides):
+    `sides` lists the facing of each lit copy (True front, False back, None per slot).
+
+    - flat: each face's last vertex (GL's provoking vertex), the face normal without mesh
+      normals; gouraud: every vertex; both lit as front (and back with two-sided lighting);
+    - phong: each candidate slot, position and normal interpolated with `bary` (lit with the
+      slot's own facing).
+    """
+    faces = obj.mesh.faces
+    pos, nrm, nmat = eye_geometry(scene, obj)
+    if obj.shading == "flat":
+        last = faces[:, 2]
+        if obj.mesh.normals is None:
+            n_face = face_normals(obj.mesh.vertices, faces) @ nmat.T
+        else:
+            n_face = nrm[last]
+        return pos[last], n_face, _lit_sides(obj)
+    if obj.shading == "gouraud":
+        return pos, nrm, _lit_sides(obj)
+    n_faces = faces.shape[0]
+    b = [bary[:, i:i + 1] for i in range(3)]
+    tab = jnp.concatenate([pos[faces].reshape(n_faces, 9), nrm[faces].reshape(n_faces, 9)],
+                          axis=-1)
+    g = tab[lf]                                                    # (n, 18)
+    p = b[0] * g[:, 0:3] + b[1] * g[:, 3:6] + b[2] * g[:, 6:9]
+    n = b[0] * g[:, 9:12] + b[1] * g[:, 12:15] + b[2] * g[:, 15:18]
+    return p, n, _lit_sides(obj)
+
+
+def _sides(effects, sides):
+    """The lit copies to compute: the back copy only with two-sided lighting."""
+    return sides if (sides == (None,) or effects.two_side) else sides[:1]
+
+
+def _to_slots(obj, effects, cols, lf, bary, ff) -> Float[Array, "n 4"]:
+    """RGBA per candidate slot from the colours `cols` of the lit copies (see `_points`)."""
+    two = effects.two_side
+    if obj.shading == "flat":
+        g = jnp.concatenate(cols, axis=-1)[lf]                     # (n, 4 or 8)
+        if two:
+            return jnp.where(ff[:, None], g[:, :4], g[:, 4:])
+        return g
+    if obj.shading == "gouraud":
+        faces = obj.mesh.faces
+        n_faces = faces.shape[0]
+        b = [bary[:, i:i + 1] for i in range(3)]
+        g = jnp.concatenate([c[faces].reshape(n_faces, 12) for c in cols], axis=-1)[lf]
+        col = b[0] * g[:, 0:4] + b[1] * g[:, 4:8] + b[2] * g[:, 8:12]
+        if two:
+            back = b[0] * g[:, 12:16] + b[1] * g[:, 16:20] + b[2] * g[:, 20:24]
+            col = jnp.where(ff[:, None], col, back)
+        return col
+    return cols[0]
+
+
+def _facing(side, ff, shape):
+    return ff if side is None else jnp.full(shape, side)
 
 
 def shade_object(scene, obj, effects: ShadeEffects, lights, lf, bary, ff
@@ -64,55 +121,41 @@ def shade_object(scene, obj, effects: ShadeEffects, lights, lf, bary, ff
     Per-face data (colours or corner positions and normals) are packed into one table of
     shape (F, C) and gathered once per slot (a row gather is the fast one on XLA:CPU).
     """
-    faces = obj.mesh.faces
-    lm = scene.light_model
-    two = effects.two_side
-    pos, nrm, nmat = eye_geometry(scene, obj)
-    n_faces = faces.shape[0]
-    if obj.shading == "flat":
-        last = faces[:, 2]
-        if obj.mesh.normals is None:
-            n_face = face_normals(obj.mesh.vertices, faces) @ nmat.T
-        else:
-            n_face = nrm[last]
-        p_face = pos[last]
-        cols = [_lit(effects, p_face, n_face, obj, lights, lm, True)]
-        if two:
-            cols.append(_lit(effects, p_face, n_face, obj, lights, lm, False))
-        g = jnp.concatenate(cols, axis=-1)[lf]                     # (n, 4 or 8)
-        if two:
-            return jnp.where(ff[:, None], g[:, :4], g[:, 4:])
-        return g
-    b = [bary[:, i:i + 1] for i in range(3)]
-    if obj.shading == "gouraud":
-        cols = [_lit(effects, pos, nrm, obj, lights, lm, True)[faces].reshape(n_faces, 12)]
-        if two:
-            cols.append(_lit(effects, pos, nrm, obj, lights, lm, False)[faces]
-                        .reshape(n_faces, 12))
-        g = jnp.concatenate(cols, axis=-1)[lf]                     # (n, 12 or 24)
-        col = b[0] * g[:, 0:4] + b[1] * g[:, 4:8] + b[2] * g[:, 8:12]
-        if two:
-            back = b[0] * g[:, 12:16] + b[1] * g[:, 16:20] + b[2] * g[:, 20:24]
-            col = jnp.where(ff[:, None], col, back)
-        return col
-    # phong
-    tab = jnp.concatenate([pos[faces].reshape(n_faces, 9), nrm[faces].reshape(n_faces, 9)],
-                          axis=-1)
-    g = tab[lf]                                                    # (n, 18)
-    p = b[0] * g[:, 0:3] + b[1] * g[:, 3:6] + b[2] * g[:, 6:9]
-    n = b[0] * g[:, 9:12] + b[1] * g[:, 12:15] + b[2] * g[:, 15:18]
-    return shade(effects, p, n, obj.material, lights, lm, back_material=obj.back_material,
-                 front_facing=ff)
+    p, n, sides = _points(scene, obj, lf, bary)
+    cols = [shade(effects, p, n, obj.material, lights, scene.light_model,
+                  back_material=obj.back_material, front_facing=_facing(s, ff, p.shape[:-1]))
+            for s in _sides(effects, sides)]
+    return _to_slots(obj, effects, cols, lf, bary, ff)
 
 
-def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...]) -> Array:
-    """The (H, W, 4) image: weighted colours over the background, box-filtered, row 0 on top.
+def object_terms(scene, obj, effects: ShadeEffects, lights, lf, bary, ff) -> tuple:
+    """The `LightTerms` of each lit copy of `obj` (see `_points`): everything but the material."""
+    p, n, sides = _points(scene, obj, lf, bary)
+    return tuple(light_terms_at(effects, p, n, lights, scene.light_model,
+                                front_facing=_facing(s, ff, p.shape[:-1]))
+                 for s in _sides(effects, sides))
 
-    Only the filled candidate slots `fragments.slots` are shaded (see `_compact.py`); their
-    weighted colours are summed into their samples with a scatter-add.
-    """
-    lights = transform_lights(scene.lights, scene.camera.view, scene.light_space)
-    dtype = fragments.bary.dtype
+
+def shade_object_terms(obj, effects: ShadeEffects, terms: tuple, lf, bary, ff
+                       ) -> Float[Array, "n 4"]:
+    """`shade_object` from the object's precomputed `object_terms` and its current material."""
+    cols = [apply_material(effects, t, obj.material, obj.back_material,
+                           front_facing=_facing(s, ff, (_n_points(t),)))
+            for t, s in zip(terms, _sides(effects, _lit_sides(obj)), strict=True)]
+    return _to_slots(obj, effects, cols, lf, bary, ff)
+
+
+def _lit_sides(obj) -> tuple:
+    return (None,) if obj.shading == "phong" else (True, False)
+
+
+def _n_points(terms) -> int:
+    return jax.tree_util.tree_leaves(terms)[0].shape[-1]
+
+
+def _slot_data(fragments: Fragments):
+    """The processed candidate slots: indices, their face, validity, barycentrics, facing
+    and weight."""
     HS, WS, K = fragments.face.shape
     N0 = HS * WS * K
     face = fragments.face.reshape(-1)
@@ -123,14 +166,77 @@ def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...]) ->
     bary = fragments.bary.reshape(-1, 3)[safe]
     ff = fragments.front_facing.reshape(-1)[safe]
     w = jnp.where(ok, fragments.weight.reshape(-1)[safe], 0.0)
-    rgb = jnp.zeros(idx.shape + (3,), dtype)
+    return idx, f, ok, bary, ff, w
+
+
+def _object_slots(fragments, f, ok, i):
     offs = fragments.face_offsets
+    mask = ok & (f >= offs[i]) & (f < offs[i + 1])
+    return mask, jnp.where(mask, f - offs[i], 0)
+
+
+class SceneTerms(eqx.Module):
+    """What `shade_terms` needs besides the materials: per object the `LightTerms` of its lit
+    copies, and the processed slots' data (gathered once from the fragments: indices, validity
+    per object, local faces, barycentrics, facing, weights)."""
+
+    objects: tuple
+    idx: Array
+    masks: tuple
+    local_faces: tuple
+    bary: Array
+    front_facing: Array
+    weight: Array
+
+
+def scene_terms(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...]) -> SceneTerms:
+    """The `SceneTerms` of cached `fragments` (see `difflight.lighting_terms`)."""
+    lights = transform_lights(scene.lights, scene.camera.view, scene.light_space)
+    idx, f, ok, bary, ff, w = _slot_data(fragments)
+    objs, masks, lfs = [], [], []
     for i, (obj, eff) in enumerate(zip(scene.objects, effects, strict=True)):
-        mask = ok & (f >= offs[i]) & (f < offs[i + 1])
-        lf = jnp.where(mask, f - offs[i], 0)
-        col = shade_object(scene, obj, eff, lights, lf, bary, ff)
+        mask, lf = _object_slots(fragments, f, ok, i)
+        objs.append(object_terms(scene, obj, eff, lights, lf, bary, ff))
+        masks.append(mask)
+        lfs.append(lf)
+    return SceneTerms(objects=tuple(objs), idx=idx, masks=tuple(masks), local_faces=tuple(lfs),
+                      bary=bary, front_facing=ff, weight=w)
+
+
+def slot_colours(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
+                 terms: SceneTerms | None = None):
+    """The weighted RGB `w_k c_k` of every processed slot (n, 3), and the slot indices."""
+    dtype = fragments.bary.dtype
+    if terms is None:
+        idx, f, ok, bary, ff, w = _slot_data(fragments)
+        lights = transform_lights(scene.lights, scene.camera.view, scene.light_space)
+    else:
+        idx, bary, ff, w = terms.idx, terms.bary, terms.front_facing, terms.weight
+    rgb = jnp.zeros(idx.shape + (3,), dtype)
+    for i, (obj, eff) in enumerate(zip(scene.objects, effects, strict=True)):
+        if terms is None:
+            mask, lf = _object_slots(fragments, f, ok, i)
+            col = shade_object(scene, obj, eff, lights, lf, bary, ff)
+        else:
+            mask, lf = terms.masks[i], terms.local_faces[i]
+            col = shade_object_terms(obj, eff, terms.objects[i], lf, bary, ff)
         rgb = rgb + jnp.where(mask[:, None], col[:, :3].astype(dtype), 0.0)
-    contrib = w[:, None] * rgb
+    return w[:, None] * rgb, idx
+
+
+def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
+              terms: SceneTerms | None = None) -> Array:
+    """The (H, W, 4) image: weighted colours over the background, box-filtered, row 0 on top.
+
+    `terms`: the precomputed `SceneTerms` of these fragments (then only the materials are read
+    from `scene`; geometry, camera and lights are those the terms were computed with).
+    Only the filled candidate slots `fragments.slots` are shaded (see `_compact.py`); their
+    weighted colours are summed into their samples with a scatter-add.
+    """
+    dtype = fragments.bary.dtype
+    HS, WS, K = fragments.face.shape
+    N0 = HS * WS * K
+    contrib, idx = slot_colours(scene, fragments, effects, terms)
     if idx.shape[0] == N0:          # dense (traced visibility): slot i is sample i // K
         out = jnp.sum(contrib.reshape(HS, WS, K, 3), axis=2)
     else:
