@@ -11,6 +11,16 @@ visibility does not change: each view is rasterised once, outside the compiled p
 derived outside too, so the compiled residual is pure shading of only the terms the scene uses.
 Free geometry, camera or raster fields use `difflight.render` each evaluation.
 
+**Terms path.** When only materials are free (the default: ambient, diffuse, specular,
+shininess), the lights are held too, and GL's colour is affine in the material colours and a
+power in the shininess: the light terms (`difflight.lighting_terms`: normals, attenuation,
+spots, half vectors) are computed once per solve, before the loop, and each residual runs only
+`difflight.shade_live`: the materials applied to the terms, gathered into the pixels some
+fragment covers. The residual then has only those rows (background pixels cannot change;
+their constant sum of squares is added to the reported loss, RMS and history). Measured on
+torus-256 (benchmarks/bench_fit.py): a residual 20.7 -> 2.0 ms, a forward-mode Jacobian
+52 -> 9 ms, a gradient 16 -> 3 ms.
+
 **Views.** Each target has a scene: `views[t]` is a `Scene` (the free values are written into
 it at the same paths, everything else is its own: camera, lights, size) or a function
 `scene -> Scene` applied to the scene with the current values (e.g. `lambda s: eqx.tree_at(
@@ -52,6 +62,11 @@ class Backend:
     shade_fragments: Callable
     render: Callable
     scene_effects: Callable
+    # optional, the material-only path: light terms once, then only the materials (see below)
+    lighting_terms: Callable | None = None
+    shade_terms: Callable | None = None
+    live_pixels: Callable | None = None
+    shade_live: Callable | None = None
 
 
 _DEFAULT: list = []
@@ -67,7 +82,10 @@ def default_backend() -> Backend:
         if missing:
             raise RuntimeError("difflight does not provide " + ", ".join(missing)
                                + " (the renderer is not installed); fitting needs it")
-        _DEFAULT.append(Backend(dl.rasterize, dl.shade_fragments, dl.render, dl.scene_effects))
+        _DEFAULT.append(Backend(dl.rasterize, dl.shade_fragments, dl.render, dl.scene_effects,
+                                *(getattr(dl, n, None) for n in (
+                                    "lighting_terms", "shade_terms", "live_pixels",
+                                    "shade_live"))))
     return _DEFAULT[0]
 
 
@@ -83,6 +101,7 @@ class Structure:
     fast: bool
     channels: tuple[tuple[int, ...], ...]  # per target
     backend: Backend
+    terms: bool = False  # only materials free: light terms once, then shade_terms
 
 
 @dataclasses.dataclass
@@ -222,6 +241,8 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
 
     paths = tuple(p.path for p in params)
     fast = all(p.shading for p in params)
+    terms = (fast and backend.lighting_terms is not None and backend.shade_terms is not None
+             and all(_is_material(p) for p in params))
     view_fns, view_scenes, frags, effects, tgts, wts, chans = [], [], [], [], [], [], []
     m = 0
     for t, (tgt, v) in enumerate(zip(tlist, vlist, strict=True)):
@@ -255,18 +276,63 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
         tgts.append(jnp.asarray(img[..., :len(ch)], dtype))
         wts.append(jnp.asarray(w, dtype))
         chans.append(ch)
+    lives = None
+    if terms and backend.live_pixels is not None and backend.shade_live is not None:
+        lives = [backend.live_pixels(f) for f in frags]
     structure = Structure(params=params, effects=tuple(effects), view_fns=tuple(view_fns),
-                          fast=fast, channels=tuple(chans), backend=backend)
+                          fast=fast, channels=tuple(chans), backend=backend, terms=terms)
     data = dict(scene=scene, views=tuple(view_scenes), frags=tuple(frags), targets=tuple(tgts),
                 weights=tuple(wts), consts=consts)
+    if lives is not None:
+        data.update(live=tuple(lives), dead=tuple(
+            jnp.asarray(_dead_mask(lv, img.shape[:2]), dtype)
+            for lv, img in zip(lives, tgts, strict=True)))
     return Problem(structure=structure, data=data, z0=z0, x0=x0, m=m,
                    prepare_time=time.perf_counter() - t_start)
 
 
+def _dead_mask(live, shape) -> np.ndarray:
+    """(H, W): 1 where no fragment covers the pixel (its residual is constant)."""
+    dead = np.ones(shape[0] * shape[1])
+    dead[np.asarray(live.pixels)[np.asarray(live.valid)]] = 0.0
+    return dead.reshape(shape)
+
+
+def _is_material(p: F.FreeParam) -> bool:
+    return len(p.keys) >= 4 and p.keys[0] == "objects" and p.keys[2] in ("material",
+                                                                         "back_material")
+
+
 # --- the compiled residual and program -----------------------------------------------------------
 
-def model_residual(st: Structure, data: dict, values: list):
-    """The weighted residual vector for the scene-unit values of the free components."""
+def with_terms(st: Structure, data: dict) -> dict:
+    """`data` with the light terms of every view (when only materials are free): computed once
+    per compiled solve, before the loop; the residual then re-runs only `shade_terms`."""
+    if not st.terms or "terms" in data:
+        return data
+    out = []
+    for t in range(len(st.effects)):
+        fn = st.view_fns[t]
+        if fn is not None:
+            sc = fn(data["scene"])
+        else:
+            sc = data["views"][t] if data["views"][t] is not None else data["scene"]
+        out.append(st.backend.lighting_terms(sc, data["frags"][t], effects=st.effects[t]))
+    return dict(data, terms=tuple(out))
+
+
+def _rows(data: dict, t: int, a, live: bool):
+    """An (H, W, C) array as residual rows: every pixel, or only the live ones (`LivePixels`)."""
+    if live and "live" in data:
+        return a.reshape(-1, a.shape[-1])[data["live"][t].pixels]
+    return a
+
+
+def model_residual(st: Structure, data: dict, values: list, live: bool = True):
+    """The weighted residual vector for the scene-unit values of the free components.
+
+    When only materials are free (the terms path), rows are only the live pixels' (padding
+    rows are 0) unless `live` is False; the other rows are constant (see `dead_rss`)."""
     out = []
     main = None
     for t in range(len(st.effects)):
@@ -278,14 +344,43 @@ def model_residual(st: Structure, data: dict, values: list):
         else:
             base = data["views"][t] if data["views"][t] is not None else data["scene"]
             sc = F.set_values(base, st.params, values)
-        if st.fast:
+        if "terms" in data and live and "live" in data:
+            img = st.backend.shade_live(sc, data["frags"][t], data["terms"][t],
+                                        data["live"][t], st.effects[t])
+        elif "terms" in data:
+            img = st.backend.shade_terms(sc, data["frags"][t], data["terms"][t],
+                                         effects=st.effects[t])
+        elif st.fast:
             img = st.backend.shade_fragments(sc, data["frags"][t], effects=st.effects[t])
         else:
             img = st.backend.render(sc, effects=st.effects[t])
         n_ch = len(st.channels[t])  # (0, 1, 2) or (0, 1, 2, 3): a slice, not a gather
-        r = (img[..., :n_ch] - data["targets"][t]) * data["weights"][t]
+        tgt = data["targets"][t]
+        w = _rows(data, t, jnp.broadcast_to(data["weights"][t], tgt.shape), live)
+        if live and "live" in data:
+            w = w * data["live"][t].valid[:, None]
+        if img.ndim == 3:
+            img = _rows(data, t, img, live)
+        r = (img[..., :n_ch] - _rows(data, t, tgt, live)) * w
         out.append(r.reshape(-1))
     return jnp.concatenate(out)
+
+
+def dead_rss(st: Structure, data: dict, z):
+    """The sum of squares of the residual rows the live rows leave out (constant in the
+    material; 0 without the terms path)."""
+    if "live" not in data:
+        return jnp.zeros((), z.dtype)
+    values = F.to_scene(st.params, data["consts"], z)
+    r = model_residual(st, data, values, live=False)
+    total, i = 0.0, 0
+    for t in range(len(st.effects)):
+        H, W = data["dead"][t].shape
+        n = H * W * len(st.channels[t])
+        rt = r[i:i + n].reshape(H, W, -1) * data["dead"][t][..., None]
+        total = total + jnp.sum(rt * rt)
+        i += n
+    return total
 
 
 def residual_of_z(st: Structure, data: dict, z):
@@ -295,7 +390,7 @@ def residual_of_z(st: Structure, data: dict, z):
 def saturated_mask(st: Structure, data: dict):
     out = []
     for t in range(len(st.effects)):
-        out.append((data["targets"][t] >= 1.0 - 1e-6).reshape(-1))
+        out.append(_rows(data, t, data["targets"][t] >= 1.0 - 1e-6, True).reshape(-1))
     return jnp.concatenate(out)
 
 
@@ -321,14 +416,16 @@ def solve_program(tree):
 
 def solve_core(st: Structure, cfg: Config, solver, data: dict, z0):
     """Solver loop, final residual, the Jacobian's R factor and the chart Jacobian G."""
+    data = with_terms(st, data)
     y, n, res, hist, phist = solve_loop(
         solver, lambda z, d: residual_of_z(st, d, z), z0, data,
         least_squares=cfg.least_squares, max_steps=data["max_steps"], history=cfg.history,
         to_params=lambda z: _flat(F.to_scene(st.params, data["consts"], z)), progress=cfg.progress)
     x = F.to_scene(st.params, data["consts"], y)
     r = residual_of_z(st, data, y)
-    out = dict(z=y, x=_flat(x), steps=n, code=res._value, history=hist, param_history=phist,
-               rss=jnp.sum(r * r))
+    dead = dead_rss(st, data, y)
+    out = dict(z=y, x=_flat(x), steps=n, code=res._value, history=hist + 0.5 * dead,
+               param_history=phist, rss=jnp.sum(r * r) + dead)
     if cfg.uncertainty:
         n_local = sum(p.n_local for p in st.params)
         zero = jnp.zeros((n_local,), y.dtype)
@@ -352,6 +449,7 @@ def warm_program(tree):
 
 
 def warm_core(st: Structure, grid: bool, data: dict, z0):
+    data = with_terms(st, data)
     return _warm_start(lambda z: residual_of_z(st, data, z), z0, saturated_mask(st, data),
                        st.params, grid=grid)
 
@@ -433,6 +531,7 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
                      warnings=warnings, undetermined=combos, sigma=sigma, solver=solver_name,
                      free=tuple(p.path for p in params), singular_values=sv,
                      prepare_time=problem.prepare_time, fast_path=st.fast,
+                     terms_path=st.terms,
                      spot_softness=_effects_softness(st.effects))
 
 

@@ -72,7 +72,9 @@ class FitResult:
       time excludes compilation and includes the warm start); `history`: the loss per step;
       `param_history`: the fitted components per step (rows), in scene units.
     - `prepare_time`: host preparation (rasterising the views once, effects); `fast_path`:
-      visibility was cached; `spot_softness`: the spot-edge width used (0: GL's hard edge).
+      visibility was cached; `terms_path`: only materials were free, so the light terms were
+      computed once and each residual re-ran only the materials (`difflight.lighting_terms`);
+      `spot_softness`: the spot-edge width used (0: GL's hard edge).
     - `warnings`: undetermined combinations, parameters at bounds; `undetermined`: the
       combinations as tuples of field paths; `sigma`: `sqrt(RSS / (m - n))`.
     """
@@ -102,6 +104,7 @@ class FitResult:
     prepare_time: float = 0.0
     fast_path: bool = True
     spot_softness: float = 0.0
+    terms_path: bool = False
 
     # --- views of the table ---------------------------------------------------------------
     def _by_path(self, attr: str) -> dict[str, np.ndarray]:
