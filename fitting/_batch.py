@@ -39,6 +39,7 @@ from ._fit import (
     Config,
     _targets_list,
     build_result,
+    default_tolerances,
     prepare,
     solve_core,
     warm_core,
@@ -148,8 +149,8 @@ def _gather(arrays, sharding):
 
 
 def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="lm", *,
-              rtol: float = 1e-8, atol: float = 1e-8, max_steps: int = 100, masks=None,
-              weights=None, views=None, progress: Callable | None = None,
+              rtol: float | None = None, atol: float | None = None, max_steps: int = 100,
+              masks=None, weights=None, views=None, progress: Callable | None = None,
               warm_start: bool | str = True, learning_rate: float = 1e-2,
               spot_softness: float | None = None, rms_tol: float | None = RMS_TOL,
               noise: float | None = NOISE_8BIT, uncertainty: bool = True, devices=None,
@@ -170,8 +171,6 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
     """
     if not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"max_steps = {max_steps!r} must be a positive integer")
-    opt = make_solver(solver, rtol, atol, learning_rate)
-    solver_name = solver if isinstance(solver, str) else type(solver).__name__
     items = _targets_list(targets)
     B = len(items)
     if B == 0:
@@ -180,6 +179,9 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
     scene_list = [scenes] * B if shared_scene else list(scenes)
     if len(scene_list) != B:
         raise ValueError(f"fit_batch: {len(scene_list)} scenes for {B} targets")
+    rtol, atol = default_tolerances(scene_list[0], rtol, atol)
+    opt = make_solver(solver, rtol, atol, learning_rate)
+    solver_name = solver if isinstance(solver, str) else type(solver).__name__
     masks_l = [None] * B if masks is None else list(masks)
     weights_l = [None] * B if weights is None else list(weights)
     if len(masks_l) != B or len(weights_l) != B:

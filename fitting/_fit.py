@@ -298,6 +298,13 @@ def _dead_mask(live, shape) -> np.ndarray:
     return dead.reshape(shape)
 
 
+def default_tolerances(scene, rtol, atol) -> tuple[float, float]:
+    """`rtol`, `atol` with None replaced by the scene's dtype default: 1e-8 in float64, 1e-6 in
+    float32 (the solver's steps cannot be smaller than the dtype's resolution)."""
+    tol = 1e-6 if np.dtype(F.dtype_of(scene)).itemsize <= 4 else 1e-8
+    return (tol if rtol is None else rtol), (tol if atol is None else atol)
+
+
 def _is_material(p: F.FreeParam) -> bool:
     return len(p.keys) >= 4 and p.keys[0] == "objects" and p.keys[2] in ("material",
                                                                          "back_material")
@@ -538,7 +545,8 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
 # --- the public entry point --------------------------------------------------------------------
 
 def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
-        rtol: float = 1e-8, atol: float = 1e-8, max_steps: int = 100, masks=None, weights=None,
+        rtol: float | None = None, atol: float | None = None, max_steps: int = 100, masks=None,
+        weights=None,
         views=None, progress: Callable | None = None, warm_start: bool | str = True,
         learning_rate: float = 1e-2, spot_softness: float | None = None,
         rms_tol: float | None = RMS_TOL, noise: float | None = NOISE_8BIT, uncertainty: bool = True,
@@ -555,7 +563,9 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
       material ambient, diffuse, specular (RGB) and shininess. Unknown paths raise ValueError
       listing the valid ones.
     - `solver`: "lm" (default), "gn", "dogleg", "bfgs", "adam" (`learning_rate`), or an
-      optimistix solver. `rtol`, `atol`, `max_steps` as optimistix's; never throws.
+      optimistix solver. `rtol`, `atol`, `max_steps` as optimistix's; never throws. The
+      tolerances default to 1e-8 in float64 and 1e-6 in float32 (about 8 float32 steps: a
+      float32 fit can never move less than one, so 1e-8 would always end at max_steps).
     - `masks`: per target (H, W), zero/False pixels ignored. `weights`: per target a number,
       (H, W) or (H, W, C), multiplying the residual (1/sigma per pixel; the loss gets w^2).
     - `views`: per target a `Scene` or a function `scene -> Scene` (see the module docs).
@@ -576,6 +586,7 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
         raise ValueError(f"max_steps = {max_steps!r} must be a positive integer")
     if warm_start not in (True, False, "linear", "grid"):
         raise ValueError(f"warm_start = {warm_start!r}; use True, 'linear' or False")
+    rtol, atol = default_tolerances(scene, rtol, atol)
     opt = make_solver(solver, rtol, atol, learning_rate)
     solver_name = solver if isinstance(solver, str) else type(solver).__name__
     problem = prepare(scene, targets, free, views=views, masks=masks, weights=weights,

@@ -80,3 +80,49 @@ def test_a_free_light_leaves_the_terms_path():
     r = fitting.fit(scene, target, free=["material.diffuse", "lights[0].position"],
                     warm_start=False, max_steps=3, uncertainty=False, rms_tol=None)
     assert r.fast_path and not r.terms_path
+
+
+def _float32(tree):
+    import jax
+    import jax.numpy as jnp
+    return jax.tree_util.tree_map(
+        lambda x: x.astype(jnp.float32) if eqx.is_inexact_array(x) else x, tree)
+
+
+def test_default_tolerances_follow_the_dtype():
+    from fitting._fit import default_tolerances
+    s64 = sphere_scene(PLASTIC, n=8)
+    assert default_tolerances(s64, None, None) == (1e-8, 1e-8)
+    assert default_tolerances(_float32(s64), None, None) == (1e-6, 1e-6)
+    assert default_tolerances(_float32(s64), 1e-3, None) == (1e-3, 1e-6)
+
+
+def test_a_float32_fit_of_a_noisy_target_converges():
+    """The case of notebook 03, which ended at max_steps with the old fixed 1e-8 at 96 x 96
+    (steps of one float32 ulp, 1.2e-7, never meet rtol = 1e-8; whether the last steps are
+    exactly 0 or one ulp depends on rounding, i.e. on XLA's flags and the image size): a
+    float32 fit of an 8-bit noisy torus, material and light position free."""
+    import jax
+
+    white = (1.0, 1.0, 1.0, 1.0)
+    with jax.enable_x64(False):                 # JAX's default, as in the notebooks
+        def scene(material, light):
+            return dl.Scene(objects=[dl.Object(dl.torus(1.0, 0.4, 32, 16), material=material,
+                                               shading="phong")], lights=[light],
+                            camera=dl.Camera.look_at((0.0, -3.0, 2.5)), width=64, height=64,
+                            raster=dl.RasterSettings(mode="hard"))
+        truth = scene(dl.Material(ambient=(0.12, 0.06, 0.04, 1), diffuse=(0.7, 0.35, 0.2, 1),
+                                  specular=(0.5, 0.5, 0.45, 1), shininess=35.0),
+                      dl.Light.point((2.0, -2.0, 3.0), diffuse=white, specular=white))
+        clean = np.asarray(dl.render(truth))
+        noisy = clean.copy()
+        noisy[..., :3] += np.random.default_rng(0).normal(0.0, 0.01, clean[..., :3].shape)
+        target = np.round(np.clip(noisy, 0, 1) * 255) / 255          # as an 8-bit PNG
+        start = scene(dl.Material(specular=(0.2, 0.2, 0.2, 1), shininess=10.0),
+                      dl.Light.point((1.0, -3.0, 2.0), diffuse=white, specular=white))
+        free = ["material.ambient", "material.diffuse", "material.specular",
+                "material.shininess", "lights[0].position"]
+        r = fitting.fit(start, target, free=free, masks=clean[..., 3] > 0, rms_tol=0.015,
+                        uncertainty=False)
+    assert r.result == "converged" and r.steps < 60, (r.result, r.steps)
+    np.testing.assert_allclose(r.value("lights[0].position"), [2.0, -2.0, 3.0], atol=0.02)
