@@ -66,3 +66,4 @@ from ._scene_io import load_views as load_views
 from ._scene_io import save_scene as save_scene
 from ._shading import SceneTerms as SceneTerms
 from ._terms import LightTerms as LightTerms
+from ._xla import quick_compile_flags as quick_compile_flags

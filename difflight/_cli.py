@@ -12,6 +12,7 @@ import time
 
 from ._cli_util import Parser, check_input_file, check_outputs, parse_size
 from ._errors import EXIT_OK, UserError, exit_on_user_error
+from ._xla import quick_compile_flags
 
 __all__ = ["main", "build_parser"]
 
@@ -91,6 +92,8 @@ def _render(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """The `difflight` console script."""
+    # one render per process: compile time dominates (see _xla.py); the user's XLA_FLAGS win
+    os.environ.setdefault("XLA_FLAGS", quick_compile_flags())
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

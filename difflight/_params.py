@@ -60,7 +60,8 @@ def _vec(n: int, what: str):
     def convert(x):
         a = _as_float(x)
         if a.shape[-1:] != (n,):
-            raise ValueError(f"{what} must have {n} components (shape (..., {n})), got shape {a.shape}")
+            raise ValueError(f"{what} must have {n} components (shape (..., {n})), got shape "
+                             f"{a.shape}")
         return a
 
     return convert
@@ -192,7 +193,8 @@ class Light(eqx.Module):
     @classmethod
     def spot(cls, position: ArrayLike, direction: ArrayLike, cutoff: ArrayLike,
              exponent: ArrayLike = 0.0, **kwargs) -> Light:
-        """A spot light at `position` pointing along `direction`, cone half-angle `cutoff` degrees."""
+        """A spot light at `position` pointing along `direction`, cone half-angle `cutoff`
+        degrees."""
         p = _as_float(position)
         return cls(position=jnp.concatenate([p, jnp.ones_like(p[..., :1])], axis=-1),
                    spot_direction=direction, spot_cutoff=cutoff, spot_exponent=exponent, **kwargs)
@@ -213,7 +215,7 @@ class LightModel(eqx.Module):
       lecture's variant; not in GL) (static).
     """
 
-    ambient: Float[Array, "4"] = eqx.field(default=(0.2, 0.2, 0.2, 1.0), converter=_color)
+    ambient: Float[Array, 4] = eqx.field(default=(0.2, 0.2, 0.2, 1.0), converter=_color)
     local_viewer: bool = eqx.field(default=False, static=True)
     two_side: bool = eqx.field(default=False, static=True)
     specular: SpecularModel = eqx.field(default="blinn-phong", static=True)

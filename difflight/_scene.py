@@ -125,7 +125,7 @@ class Scene(eqx.Module):
     light_model: LightModel = eqx.field(default_factory=LightModel)
     width: int = eqx.field(default=256, static=True)
     height: int = eqx.field(default=256, static=True)
-    background: Float[Array, "4"] = eqx.field(default=(0.0, 0.0, 0.0, 0.0), converter=_as_float)
+    background: Float[Array, 4] = eqx.field(default=(0.0, 0.0, 0.0, 0.0), converter=_as_float)
     raster: RasterSettings = eqx.field(default_factory=RasterSettings)
     light_space: tuple[str, ...] | None = eqx.field(default=None, static=True)
 

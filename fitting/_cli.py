@@ -23,6 +23,7 @@ import time
 
 from difflight._cli_util import Parser, check_input_file, check_outputs
 from difflight._errors import EXIT_NOT_CONVERGED, EXIT_OK, UserError, exit_on_user_error
+from difflight._xla import quick_compile_flags
 
 __all__ = ["main", "build_parser"]
 
@@ -436,6 +437,8 @@ def _fit(fit, job, views, progress):
 def main(argv: list[str] | None = None) -> int:
     """The `fit-material` console script."""
     args = build_parser().parse_args(argv)
+    # one fit per process: compile time dominates (difflight/_xla.py); the user's XLA_FLAGS win
+    os.environ.setdefault("XLA_FLAGS", quick_compile_flags())
     import jax
 
     jax.config.update("jax_enable_x64", True)

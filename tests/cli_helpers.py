@@ -76,7 +76,8 @@ def assert_bad_input(r: Run, *words: str) -> None:
 
 
 def assert_main_refuses(main, args: list[str], capsys, *words: str) -> None:
-    """In-process `main(args)` exits 2 with one stderr line containing `words`, nothing on stdout."""
+    """In-process `main(args)` exits 2 with one stderr line containing `words`, nothing on
+    stdout."""
     try:
         code = main(args)
     except SystemExit as e:                     # argparse's usage errors

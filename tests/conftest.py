@@ -4,8 +4,11 @@ import os
 import sys
 
 # The suite is dominated by XLA compile time, not run time: compile with fewer optimisation
-# passes (also inherited by the command-line tests' subprocesses and the notebooks' kernels).
-os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0")
+# passes and XLA:CPU's classic emitters (difflight/_xla.py; measured there). Set before the
+# first computation; inherited by the command-line tests' subprocesses.
+from difflight._xla import quick_compile_flags  # noqa: E402
+
+os.environ.setdefault("XLA_FLAGS", quick_compile_flags())
 
 import jax  # noqa: E402
 

@@ -309,7 +309,8 @@ def test_output_file_is_written_atomically(tmp_path, monkeypatch):
 def test_the_readme_scene_example_loads_and_round_trips(tmp_path):
     root = os.path.join(os.path.dirname(__file__), "..")
     text = open(os.path.join(root, "README.md")).read()
-    assert "<!-- scene-example -->" in text, "the README's full scene example (<!-- scene-example -->) is gone"
+    assert "<!-- scene-example -->" in text, (
+        "the README's full scene example (<!-- scene-example -->) is gone")
     block = text.split("<!-- scene-example -->", 1)[1].split("```json", 1)[1].split("```", 1)[0]
     doc = json.loads(block)
     assert set(doc) == set(SCENE_KEYS) - {"views"}          # every key of the format
