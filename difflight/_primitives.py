@@ -34,8 +34,12 @@ def _check_size(name: str, value) -> float:
 
 def _mesh(vertices, faces, normals, dtype) -> Mesh:
     dt = jnp.result_type(float) if dtype is None else dtype
-    return Mesh(vertices=jnp.asarray(vertices, dt), faces=np.asarray(faces, np.int32),
-                normals=jnp.asarray(normals, dt))
+    # Cast with NumPy first: handing JAX an array of the final dtype needs no eager XLA
+    # conversion (which would compile one small program per new mesh shape).
+    np_dt = np.dtype(jnp.dtype(dt))
+    return Mesh(vertices=jnp.asarray(np.asarray(vertices, np_dt), dt),
+                faces=np.asarray(faces, np.int32),
+                normals=jnp.asarray(np.asarray(normals, np_dt), dt))
 
 
 def _grid_quads(rows: int, cols: int, index, wrap_cols: bool, wrap_rows: bool = False):

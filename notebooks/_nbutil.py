@@ -2,6 +2,8 @@
 
 Not part of the library: the notebooks import it from their own folder (`import _nbutil`).
 Everything here is plain numpy / matplotlib; the lighting itself is always `difflight`'s.
+Importing this module does not start JAX's backend, so `quick_compile_flags()` can set
+`XLA_FLAGS` before the first computation.
 """
 
 from __future__ import annotations
@@ -9,7 +11,8 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-__all__ = ["show", "sphere_grid", "plane_grid", "as_rgb", "signed_image"]
+__all__ = ["show", "sphere_grid", "plane_grid", "as_rgb", "signed_image", "quick_compile_flags",
+           "merge_meshes"]
 
 
 BACKGROUND = (0.18, 0.18, 0.2)
@@ -95,3 +98,38 @@ def plane_grid(n: int = 128, half: float = 2.0, z: float = -3.0):
     positions = np.stack([x, y, np.full_like(x, z)], -1)
     normals = np.broadcast_to(np.array([0.0, 0.0, 1.0]), positions.shape).copy()
     return positions, normals
+
+
+def quick_compile_flags() -> str:
+    """`difflight.quick_compile_flags()`: `XLA_FLAGS` for fast compiles, set before JAX starts
+    computing (importing difflight does not start it)."""
+    from difflight._xla import quick_compile_flags as flags
+
+    return flags()
+
+
+def merge_meshes(parts):
+    """One `difflight.Mesh` from `(mesh, model_matrix)` pairs, in world coordinates (NumPy).
+
+    Vertices go through the 4x4 model matrix, normals through the inverse transpose of its
+    upper 3x3 (renormalised, as GL_NORMALIZE does); faces are re-indexed and kept in order.
+    Objects that share material and shading can be drawn as one object this way: each object
+    is a separate piece of the compiled shading program, so fewer objects compile faster.
+    """
+    import difflight as dl
+
+    verts, faces, normals, base = [], [], [], 0
+    for mesh, matrix in parts:
+        m = np.asarray(matrix, np.float64)
+        v = np.asarray(mesh.vertices, np.float64)
+        n = np.asarray(mesh.with_normals().normals if mesh.normals is None else mesh.normals,
+                       np.float64)
+        n = n @ np.linalg.inv(m[:3, :3])                  # (M^-T n) for every row n
+        verts.append(v @ m[:3, :3].T + m[:3, 3])
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        normals.append(n / np.maximum(length, np.finfo(np.float64).tiny))   # 0 stays 0
+        faces.append(np.asarray(mesh.faces) + base)
+        base += len(v)
+    dtype = np.asarray(parts[0][0].vertices).dtype
+    return dl.Mesh(np.concatenate(verts).astype(dtype), np.concatenate(faces).astype(np.int32),
+                   np.concatenate(normals).astype(dtype))
