@@ -120,9 +120,18 @@ def rotate(angle: ArrayLike, axis: ArrayLike) -> Float[Array, "4 4"]:
 
 
 def normal_matrix(modelview: Float[ArrayLike, "4 4"]) -> Float[Array, "3 3"]:
-    """The inverse transpose of the modelview's upper 3x3, which GL applies to normals."""
+    """The inverse transpose of the modelview's upper 3x3, which GL applies to normals.
+
+    By cofactors: with rows `r0, r1, r2`, `inv(M)^T = (r1 x r2, r2 x r0, r0 x r1) / det M`
+    (a few multiplies: `jnp.linalg.inv`'s LU is a loop of tiny kernels that cost more than
+    Phong-shading a 256 x 256 image's fragments on XLA:CPU). A singular matrix gives 0 (its
+    normals are then zero, which the lighting keeps finite), not inf.
+    """
     m = _as_float(modelview)[:3, :3]
-    return jnp.linalg.inv(m).T
+    r0, r1, r2 = m[0], m[1], m[2]
+    cof = jnp.stack([jnp.cross(r1, r2), jnp.cross(r2, r0), jnp.cross(r0, r1)])
+    det = jnp.dot(r0, cof[0])
+    return safe_divide(cof, det)
 
 
 def transform_points(m: Float[ArrayLike, "4 4"], p: Float[ArrayLike, "... 3"]) -> Array:

@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._camera import transform_lights
+from ._camera import normal_matrix, transform_lights
 from ._effects import ShadeEffects
 from ._lighting import shade
 from ._normals import face_normals, vertex_normals
@@ -46,7 +46,7 @@ def eye_geometry(scene, obj):
     mv = scene.camera.view @ obj.transform
     v = obj.mesh.vertices
     pos = v @ mv[:3, :3].T + mv[:3, 3]
-    nmat = jnp.linalg.inv(mv[:3, :3]).T
+    nmat = normal_matrix(mv)
     normals = obj.mesh.normals
     if normals is None:
         normals = vertex_normals(v, obj.mesh.faces)

@@ -3,6 +3,7 @@ and against Mesa's own matrices (glGetDoublev after gluLookAt / gluPerspective /
 glRotate / glTranslate / glScale), normal_matrix, transform_lights, Camera."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import check_grad
@@ -141,6 +142,22 @@ def test_normal_matrix_is_inverse_transpose_and_keeps_perpendicular():
     # The plain matrix does not keep them perpendicular under non-uniform scale.
     wrong = n @ np.asarray(m)[:3, :3].T
     assert np.max(np.abs(np.einsum("ij,ij->i", tm, wrong))) > 0.1
+
+
+def test_normal_matrix_of_a_mirror_and_of_a_singular_matrix():
+    mirror = dl.scale((-1.0, 2.0, 0.5)) @ dl.rotate(30, (0, 0, 1))     # det < 0: the sign counts
+    np.testing.assert_allclose(dl.normal_matrix(mirror),
+                               np.linalg.inv(np.asarray(mirror)[:3, :3]).T, atol=1e-14)
+    flat = dl.scale((1.0, 1.0, 0.0))                                    # singular: 0, not inf
+    nm = np.asarray(dl.normal_matrix(flat))
+    assert np.all(nm == 0)
+    g = jax.grad(lambda s: jnp.sum(dl.normal_matrix(dl.scale((1.0, 1.0, s)))))(0.0)
+    assert np.isfinite(g)
+    # gradient against central differences (float64)
+    x = np.array([0.3, -1.2, 0.8, 2.0, 0.1, 0.5, -0.4, 0.9, 1.7])
+    check_grad(lambda v: jnp.sum(dl.normal_matrix(jnp.eye(4).at[:3, :3].set(v.reshape(3, 3)))
+                                 * jnp.arange(9.0).reshape(3, 3)), x, rtol=1e-6, atol=1e-8,
+               h=1e-6)
 
 
 # --- lights -------------------------------------------------------------------------------
