@@ -44,7 +44,7 @@ TRUTH = dl.Material(ambient=(0.2, 0.1, 0.05, 1.0), diffuse=(0.7, 0.3, 0.2, 1.0),
                     specular=(0.5, 0.5, 0.5, 1.0), shininess=45.0)
 START = dl.Material(ambient=(0.5, 0.5, 0.5, 1.0), diffuse=(0.3, 0.5, 0.8, 1.0),
                     specular=(0.1, 0.2, 0.1, 1.0), shininess=8.0)
-ADAM_RATES = (1e-2, 3e-2, 1e-1)
+ADAM_RATES = (3e-2, 1e-1, 3e-1)   # bracketing the best rate (0.1 was the best of 0.01-0.1)
 
 
 def _cast(tree, dtype):

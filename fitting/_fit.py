@@ -18,8 +18,9 @@ spots, half vectors) are computed once per solve, before the loop, and each resi
 `difflight.shade_live`: the materials applied to the terms, gathered into the pixels some
 fragment covers. The residual then has only those rows (background pixels cannot change;
 their constant sum of squares is added to the reported loss, RMS and history). Measured on
-torus-256 (benchmarks/bench_fit.py): a residual 20.7 -> 2.0 ms, a forward-mode Jacobian
-52 -> 9 ms, a gradient 16 -> 3 ms.
+torus-256 (benchmarks/bench_fit.py, 10 material numbers, float64, idle 2-core CPU): LM to 1e-4
+0.69 -> 0.15 s (6 steps of ~25 ms: the 98,304 x 10 Jacobian and its normal equations), Adam
+~5 -> ~2.3 ms per step.
 
 **Views.** Each target has a scene: `views[t]` is a `Scene` (the free values are written into
 it at the same paths, everything else is its own: camera, lights, size) or a function
