@@ -130,6 +130,12 @@ def _run_on_devices(exes, trees, devices):
 
 
 def _stack(trees):
+    shapes = [[jnp.shape(x) for x in jax.tree_util.tree_leaves(t)] for t in trees]
+    for b, s in enumerate(shapes[1:], 1):
+        if s != shapes[0]:
+            raise ValueError(f"fit_batch: item {b}'s visibility (its rasterised fragments or "
+                             "covered pixels) differs in size from item 0's; give the items one "
+                             "geometry and camera, or fit them apart")
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import textwrap
 
+import equinox as eqx
 import numpy as np
 import pytest
 from fit_scenes import (
@@ -93,3 +94,10 @@ def test_sharded_over_two_cpu_devices_in_a_subprocess():
     assert info["output_devices"] == 2 and info["one_output_devices"] == 1
     assert info["spec"] in ("P('batch',)", "PartitionSpec('batch',)")
     assert info["diff"] < 1e-9 and all(info["success"][:2])
+
+
+def test_items_of_different_geometry_are_refused_with_a_clear_error():
+    small = eqx.tree_at(lambda s: s.objects[0].transform, sphere_scene(WRONG), dl.scale(0.5))
+    tgts = [np.asarray(dl.render(sphere_scene(PLASTIC)))] * 2
+    with pytest.raises(ValueError, match="item 1's visibility .* differs in size"):
+        fitting.fit_batch([sphere_scene(WRONG), small], tgts, warm_start=False)
