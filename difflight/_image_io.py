@@ -22,8 +22,22 @@ from ._png16 import decode_png16, encode_png16, png_header
 __all__ = ["save_image", "load_image", "srgb_to_linear", "linear_to_srgb", "quantize"]
 
 _EXR_FIX = ("no imageio backend that handles EXR is installed; install one with "
-            "`pip install opencv-python-headless` and set OPENCV_IO_ENABLE_OPENEXR=1, "
-            "or use a 16-bit PNG (bits=16)")
+            "`pip install 'opencv-python-headless<5'` (OpenCV 5's wheels have no EXR codec) and "
+            "set OPENCV_IO_ENABLE_OPENEXR=1, or use a 16-bit PNG (bits=16)")
+_IMREAD_UNCHANGED = -1   # cv2.IMREAD_UNCHANGED: keep float samples and alpha
+
+
+def _read_exr(data: bytes) -> np.ndarray:
+    """An EXR file's samples as stored (float, with alpha), RGB(A) order.
+
+    imageio's OpenCV plugin reads with IMREAD_COLOR by default, which drops alpha and converts
+    to 8 bits; it is asked for the samples unchanged (and converts OpenCV's BGR(A) to RGB(A)).
+    Other EXR backends are tried after it."""
+    try:
+        return np.asarray(iio.imread(data, extension=".exr", plugin="opencv",
+                                     flags=_IMREAD_UNCHANGED))
+    except Exception:  # no OpenCV or no EXR codec in it: whatever imageio has
+        return np.asarray(iio.imread(data, extension=".exr"))
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
@@ -137,7 +151,9 @@ def load_image(path: str | os.PathLike, srgb: bool = False) -> np.ndarray:
             with warnings.catch_warnings():
                 # imageio tries every plugin on unknown data, and some warn while doing so.
                 warnings.simplefilter("ignore")
-                a = np.asarray(iio.imread(data, extension=os.path.splitext(path)[1] or None))
+                ext = os.path.splitext(path)[1].lower()
+                a = (_read_exr(data) if ext == ".exr" else
+                     np.asarray(iio.imread(data, extension=ext or None)))
     except Exception as err:  # imageio/Pillow raise many exception types for bad data
         raise ValueError(f"{path} is not a readable image ({type(err).__name__}: {err})") from None
     if a.ndim == 4:

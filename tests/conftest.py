@@ -9,6 +9,8 @@ import sys
 from difflight._xla import quick_compile_flags  # noqa: E402
 
 os.environ.setdefault("XLA_FLAGS", quick_compile_flags())
+# OpenCV (the test extra's EXR backend for imageio) reads and writes EXR only when asked to.
+os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
 
 import jax  # noqa: E402
 

@@ -226,6 +226,13 @@ def test_help_lists_every_option_with_its_default():
 def test_cli_defaults_are_fits_defaults():
     sig = inspect.signature(fitting.fit).parameters
     for k, v in DEFAULTS.items():
+        if k in ("rtol", "atol"):   # fit's follow the dtype; the CLI fits in float64
+            from fitting._fit import default_tolerances
+            scene64 = dl.Scene(objects=[dl.Object(dl.cube())], lights=[dl.Light.light0()],
+                               camera=dl.Camera.look_at((0.0, -3.0, 2.0)))
+            assert sig[k].default is None
+            assert default_tolerances(scene64, None, None) == (v, v), k
+            continue
         assert sig[k].default == pytest.approx(v), k
     assert sig["solver"].default == "lm"
     assert tuple(fitting.DEFAULT_FREE) == CLI_DEFAULT_FREE

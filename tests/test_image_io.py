@@ -201,9 +201,14 @@ def test_exr_round_trip_or_clear_error(tmp_path):
         has_backend = True
     except Exception:
         has_backend = False
-    if has_backend:
+    if has_backend:           # the test extra installs one (OpenCV 4)
         dl.save_image(p, img)
-        np.testing.assert_allclose(dl.load_image(p), img, rtol=1e-6)
+        np.testing.assert_allclose(dl.load_image(p), img, rtol=1e-6)      # float, alpha kept
+        rgb = img[..., :3] * 100.0                                          # beyond 1: HDR
+        dl.save_image(p, rgb)
+        back = dl.load_image(p)
+        np.testing.assert_allclose(back[..., :3], rgb, rtol=1e-6)
+        assert np.all(back[..., 3] == 1.0)
     else:
         fix = r"a\.exr: no imageio backend that handles EXR.*pip install"
         with pytest.raises(ValueError, match=fix):
