@@ -104,6 +104,8 @@ def light_terms_at(effects: ShadeEffects, positions: Float[Array, "... 3"],
             xs.append(x)
             gains.append(jnp.stack([g * jnp.stack([col[2][c] for col in cols])[:, None]
                                     for c in range(3)]))
+    if amb is None and dif is None and not xs:
+        amb = [zero] * 3          # nothing lights the points (emission only): keep N known
     log_x, ok = safe_log_base(jnp.concatenate(xs), dtype) if xs else (None, None)
     spec_gain = tuple(jnp.concatenate(gains, axis=1)) if gains else None
     return LightTerms(ambient=None if amb is None else tuple(amb),

@@ -8,6 +8,8 @@ hard and soft rasterisation; and the same gradients with respect to the material
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -124,3 +126,19 @@ def test_shade_terms_refuses_terms_of_another_scene():
     terms = dl.lighting_terms(scene, frags)
     with pytest.raises(ValueError, match="terms hold 1 object"):
         dl.shade_terms(scene, frags, eqx.tree_at(lambda t: t.objects, terms, terms.objects[:1]))
+
+
+def test_terms_of_an_unlit_scene_keep_emission():
+    """No light and no global ambient: only emission shows, and the terms path agrees."""
+    scene = _scene("hard")
+    glow = dl.Material(ambient=(0.3, 0.2, 0.1, 1), emission=(0.2, 0.4, 0.1, 1))
+    scene = dataclasses.replace(_with_materials(scene, glow), lights=(), light_space=(),
+                                light_model=dl.LightModel(ambient=(0, 0, 0, 1)))
+    frags = dl.rasterize(scene)
+    eff = dl.scene_effects(scene, free=("objects[0].material.emission",))
+    terms = dl.lighting_terms(scene, frags, effects=eff)
+    want = dl.shade_fragments(scene, frags, effects=eff)
+    np.testing.assert_allclose(dl.shade_terms(scene, frags, terms, effects=eff), want, atol=1e-12)
+    covered = np.asarray(frags.coverage) > 0
+    np.testing.assert_allclose(np.asarray(want)[covered][:, :3], [[0.2, 0.4, 0.1]] * covered.sum(),
+                               atol=1e-12)
