@@ -425,15 +425,16 @@ def solve_program(tree):
 def solve_core(st: Structure, cfg: Config, solver, data: dict, z0):
     """Solver loop, final residual, the Jacobian's R factor and the chart Jacobian G."""
     data = with_terms(st, data)
+    dead = dead_rss(st, data, z0)          # constant: the rows the terms path leaves out
     y, n, res, hist, phist = solve_loop(
         solver, lambda z, d: residual_of_z(st, d, z), z0, data,
         least_squares=cfg.least_squares, max_steps=data["max_steps"], history=cfg.history,
-        to_params=lambda z: _flat(F.to_scene(st.params, data["consts"], z)), progress=cfg.progress)
+        to_params=lambda z: _flat(F.to_scene(st.params, data["consts"], z)), progress=cfg.progress,
+        loss_offset=0.5 * dead)
     x = F.to_scene(st.params, data["consts"], y)
     r = residual_of_z(st, data, y)
-    dead = dead_rss(st, data, y)
-    out = dict(z=y, x=_flat(x), steps=n, code=res._value, history=hist + 0.5 * dead,
-               param_history=phist, rss=jnp.sum(r * r) + dead)
+    out = dict(z=y, x=_flat(x), steps=n, code=res._value, history=hist, param_history=phist,
+               rss=jnp.sum(r * r) + dead)
     if cfg.uncertainty:
         n_local = sum(p.n_local for p in st.params)
         zero = jnp.zeros((n_local,), y.dtype)
@@ -547,8 +548,7 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
 
 def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
         rtol: float | None = None, atol: float | None = None, max_steps: int = 100, masks=None,
-        weights=None,
-        views=None, progress: Callable | None = None, warm_start: bool | str = True,
+        weights=None, views=None, progress: Callable | None = None, warm_start: bool | str = True,
         learning_rate: float = 1e-2, spot_softness: float | None = None,
         rms_tol: float | None = RMS_TOL, noise: float | None = NOISE_8BIT, uncertainty: bool = True,
         backend: Backend | None = None) -> FitResult:
@@ -566,7 +566,7 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
     - `solver`: "lm" (default), "gn", "dogleg", "bfgs", "adam" (`learning_rate`), or an
       optimistix solver. `rtol`, `atol`, `max_steps` as optimistix's; never throws. The
       tolerances default to 1e-8 in float64 and 1e-6 in float32 (about 8 float32 steps: a
-      float32 fit can never move less than one, so 1e-8 would always end at max_steps).
+      float32 fit cannot move by less than one, so with 1e-8 it can end at max_steps).
     - `masks`: per target (H, W), zero/False pixels ignored. `weights`: per target a number,
       (H, W) or (H, W, C), multiplying the residual (1/sigma per pixel; the loss gets w^2).
     - `views`: per target a `Scene` or a function `scene -> Scene` (see the module docs).

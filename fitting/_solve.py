@@ -116,14 +116,16 @@ def history_size(max_steps: int) -> int:
 
 
 def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
-               history: int, to_params: Callable, progress: bool):
+               history: int, to_params: Callable, progress: bool, loss_offset=0.0):
     """Run `solver` from `y0` on `residual_fn(y, args) -> residual vector` (inside a jit).
 
     Least-squares solvers see the residual vector, minimisers `0.5 * sum(r^2)`.
     `max_steps` may be traced; `history` (static, >= max_steps) sizes the history buffers.
     Returns `(y, steps, result, loss_history, param_history)`; entry k of the histories is the
     loss (and `to_params(y)`) at the point step k + 1 evaluated (the accepted point for LM,
-    GN, Dogleg, BFGS). Unused entries are NaN.
+    GN, Dogleg, BFGS). Unused entries are NaN. `loss_offset` (constant residual rows left
+    out of `residual_fn`, as 0.5 * their sum of squares) is added to the history and to what
+    the progress hook sees, not to what the solver sees.
     """
     if least_squares:
         def fn(y, a):
@@ -159,13 +161,13 @@ def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
         finite = _allfinite(new_y)
         res = optx.RESULTS.where(finite, res, optx.RESULTS.nonfinite)
         new_dyn, _ = eqx.partition(new_st, eqx.is_array)
-        hist = hist.at[n].set(loss)
+        hist = hist.at[n].set(loss + loss_offset)
         # The loss an optax step returns is the one at its input point; the others return the
         # accepted point and its loss.
         phist = phist.at[n].set(to_params(y if loss_at_input else new_y))
         new_y = jtu.tree_map(lambda a, b: jnp.where(finite, a, b), new_y, y)
         if progress:
-            jax.debug.callback(_emit, n + 1, loss)
+            jax.debug.callback(_emit, n + 1, loss + loss_offset)
         return new_y, n + 1, new_dyn, term, res, hist, phist
 
     carry = (y0, jnp.array(0), dyn_state, terminate, result, hist, phist)

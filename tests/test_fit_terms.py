@@ -74,6 +74,18 @@ def test_rms_counts_background_pixels():
     np.testing.assert_allclose(r.rms, want, rtol=1e-6)
 
 
+def test_progress_reports_the_loss_the_history_holds():
+    truth = sphere_scene(PLASTIC, n=24)
+    target = np.array(dl.render(truth))
+    target[np.asarray(dl.rasterize(truth).coverage) == 0, :3] = 0.3     # background rows count
+    seen = []
+    r = fitting.fit(with_material(truth, WRONG), target, warm_start=False, rms_tol=None,
+                    uncertainty=False, progress=lambda step, loss, t: seen.append(loss))
+    assert r.terms_path and len(seen) == r.steps
+    np.testing.assert_allclose(seen, r.history, rtol=1e-12)
+    np.testing.assert_allclose(r.history[-1], r.loss, rtol=1e-9)
+
+
 def test_a_free_light_leaves_the_terms_path():
     scene = sphere_scene(PLASTIC, n=16)
     target = np.asarray(dl.render(scene))
