@@ -86,10 +86,13 @@ def live_pixels(fragments: Fragments) -> LivePixels:
 
 
 def shade_live(scene, fragments: Fragments, terms: SceneTerms, live: LivePixels,
-               effects) -> Array:
+               effects=None) -> Array:
     """(P, 4) RGBA of the live pixels (padding rows: the background), `== image.reshape(-1,
-    4)[live.pixels]` of `shade_terms` (pure: call inside your jit)."""
-    contrib, _ = slot_colours(scene, fragments, effects, terms)
+    4)[live.pixels]` of `shade_terms` (pure: call inside your jit). The materials are applied
+    under the terms' effects (`effects`, if given, must be those)."""
+    if effects is not None and tuple(effects) != terms.effects:
+        raise ValueError("effects differ from those the terms were made with")
+    contrib, _ = slot_colours(scene, fragments, terms.effects, terms)
     S = fragments.samples
     rgb = jnp.take(contrib, live.slots, axis=0, mode="fill", fill_value=0).sum(axis=1)
     if S > 1:

@@ -153,15 +153,18 @@ def shade_terms(scene, fragments: Fragments, terms: SceneTerms, *,
                 effects: tuple[ShadeEffects, ...] | None = None) -> Float[Array, "H W 4"]:
     """`shade_fragments(scene, fragments)` from `lighting_terms` of a scene that differs from
     `scene` only in its materials: only the materials of `scene` are read (its geometry,
-    camera and lights are those the terms hold). Same `effects` as the terms were made with.
+    camera and lights are those the terms hold). The materials are applied under the effects
+    the terms were made with (`effects`, if given, must be those).
     """
     _check_fragments(scene, fragments)
-    effects = scene_effects(scene) if effects is None else _check_effects(scene, effects)
     if not isinstance(terms, SceneTerms) or len(terms.objects) != len(scene.objects):
         n = len(terms.objects) if isinstance(terms, SceneTerms) else "no"
         raise ValueError(f"terms hold {n} object(s), the scene has {len(scene.objects)}; make "
                          "them with lighting_terms(scene, fragments)")
-    return _shade_terms_compiled(scene, fragments, terms, effects)
+    if effects is not None and _check_effects(scene, effects) != terms.effects:
+        raise ValueError("effects differ from those the terms were made with; make the terms "
+                         "with lighting_terms(scene, fragments, effects=these effects)")
+    return _shade_terms_compiled(scene, fragments, terms, terms.effects)
 
 
 def render(scene, *, effects: tuple[ShadeEffects, ...] | None = None) -> Float[Array, "H W 4"]:

@@ -178,9 +178,11 @@ def _object_slots(fragments, f, ok, i):
 class SceneTerms(eqx.Module):
     """What `shade_terms` needs besides the materials: per object the `LightTerms` of its lit
     copies, and the processed slots' data (gathered once from the fragments: indices, validity
-    per object, local faces, barycentrics, facing, weights)."""
+    per object, local faces, barycentrics, facing, weights); `effects`, the `ShadeEffects`
+    (static) the terms were made with, which the materials are applied under."""
 
     objects: tuple
+    effects: tuple = eqx.field(static=True)
     idx: Array
     masks: tuple
     local_faces: tuple
@@ -199,8 +201,8 @@ def scene_terms(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...]) 
         objs.append(object_terms(scene, obj, eff, lights, lf, bary, ff))
         masks.append(mask)
         lfs.append(lf)
-    return SceneTerms(objects=tuple(objs), idx=idx, masks=tuple(masks), local_faces=tuple(lfs),
-                      bary=bary, front_facing=ff, weight=w)
+    return SceneTerms(objects=tuple(objs), effects=tuple(effects), idx=idx, masks=tuple(masks),
+                      local_faces=tuple(lfs), bary=bary, front_facing=ff, weight=w)
 
 
 def slot_colours(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],

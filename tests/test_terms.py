@@ -142,3 +142,18 @@ def test_terms_of_an_unlit_scene_keep_emission():
     covered = np.asarray(frags.coverage) > 0
     np.testing.assert_allclose(np.asarray(want)[covered][:, :3], [[0.2, 0.4, 0.1]] * covered.sum(),
                                atol=1e-12)
+
+
+def test_terms_carry_their_effects():
+    """A material the terms' effects leave out (specular, made with k_s = 0) cannot be applied
+    silently wrong: shade_terms uses the terms' effects and refuses others."""
+    scene = _scene("hard")
+    dull = _with_materials(scene, dl.Material(specular=(0, 0, 0, 1)))
+    frags = dl.rasterize(dull)
+    terms = dl.lighting_terms(dull, frags)                       # no specular terms
+    shiny_eff = dl.scene_effects(_with_materials(scene, OTHER))
+    assert shiny_eff != terms.effects
+    with pytest.raises(ValueError, match="effects differ"):
+        dl.shade_terms(_with_materials(scene, OTHER), frags, terms, effects=shiny_eff)
+    img = dl.shade_terms(dull, frags, terms)
+    np.testing.assert_allclose(img, dl.shade_fragments(dull, frags), atol=1e-12)
