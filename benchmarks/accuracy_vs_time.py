@@ -54,6 +54,7 @@ import difflight as dl  # noqa: E402
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 from bench_effects import machine_meta  # noqa: E402
+from scenes import cast  # noqa: E402
 
 WHITE = (1.0, 1.0, 1.0, 1.0)
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
@@ -87,12 +88,6 @@ REFERENCE = Settings(samples=4, tess=4, shading="phong", dtype="float64")
 TORUS_TESS = (12, 24, 48, 96, 192)  # major segments (minor = half); 48 is torus-256's
 
 
-def _cast(tree, dtype):
-    return jax.tree_util.tree_map(
-        lambda x: x.astype(dtype) if isinstance(x, jax.Array | np.ndarray) and np.issubdtype(
-            x.dtype, np.floating) else x, tree)
-
-
 def _camera(angle=0.0):
     c, s = np.cos(np.deg2rad(angle)), np.sin(np.deg2rad(angle))
     eye = (3.0 * s, -3.0 * c, 2.5)
@@ -115,7 +110,7 @@ def torus_scene(st: Settings, material=TORUS_MATERIAL, angle=0.0):
     light = dl.Light.point((2.0, -2.0, 3.0), diffuse=WHITE, specular=WHITE)
     sc = dl.Scene(objects=[obj], lights=[light], camera=_camera(angle), width=st.size,
                   height=st.size, raster=_raster(st))
-    return _cast(sc, DTYPES[st.dtype])
+    return cast(sc, DTYPES[st.dtype])
 
 
 def spot_metal_scene(st: Settings):
@@ -142,7 +137,7 @@ def spot_metal_scene(st: Settings):
     sc = dl.Scene(objects=[ground, ball, ring], lights=[spot, fill], camera=_camera(),
                   light_model=dl.LightModel(ambient=(0.1, 0.1, 0.1, 1.0)), width=st.size,
                   height=st.size, raster=_raster(st))
-    return _cast(sc, DTYPES[st.dtype])
+    return cast(sc, DTYPES[st.dtype])
 
 
 SCENES = {"torus-256": torus_scene, "spot-metal": spot_metal_scene}

@@ -40,7 +40,7 @@ import difflight as dl
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
-WHITE = (1.0, 1.0, 1.0, 1.0)
+from scenes import cast, torus_256  # noqa: E402
 
 
 def cpu_model() -> str:
@@ -83,35 +83,6 @@ def machine_meta() -> dict:
             "python": platform.python_version(),
             "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
             "gpu": "none lent to this task: CPU run only", **code_version()}
-
-
-def torus_256(dtype=jnp.float32, **kw):
-    """benchmarks/scenes.py's torus-256 when present, else the same scene built here."""
-    try:
-        from scenes import torus_256 as make
-    except ImportError:
-        make = None
-    if make is not None:
-        try:
-            return make(dtype=dtype, **kw)
-        except TypeError:
-            pass
-    mesh = dl.torus(1.0, 0.4, 48, 24, dtype=dtype)
-    cam = dl.Camera.look_at((0.0, -3.0, 2.5), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), fovy=45.0,
-                            aspect=1.0, near=0.1, far=100.0)
-    mat = dl.Material(ambient=(0.2, 0.1, 0.05, 1.0), diffuse=(0.7, 0.3, 0.2, 1.0),
-                      specular=(0.5, 0.5, 0.5, 1.0), shininess=32.0)
-    light = dl.Light.point((2.0, -2.0, 3.0), diffuse=WHITE, specular=WHITE)
-    scene = dl.Scene(objects=[dl.Object(mesh=mesh, material=mat, shading="phong")],
-                     lights=[light], camera=cam, width=256, height=256,
-                     raster=dl.RasterSettings(mode="hard"))
-    return _cast(scene, dtype)
-
-
-def _cast(tree, dtype):
-    return jax.tree_util.tree_map(
-        lambda x: x.astype(dtype) if isinstance(x, jax.Array) and jnp.issubdtype(
-            x.dtype, jnp.floating) else x, tree)
 
 
 # --- the lighting structures ---------------------------------------------------------------
@@ -199,7 +170,7 @@ def torus_programs(light_set, lm_kw, general, shading, frags, seed=0):
     lights = lights_for(light_set, np.random.default_rng(seed), centre=(0.0, 0.0, 0.0))
     obj = dataclasses.replace(base.objects[0], material=material_for(light_set),
                               shading=shading)
-    scene = _cast(dataclasses.replace(base, objects=(obj,), lights=tuple(lights),
+    scene = cast(dataclasses.replace(base, objects=(obj,), lights=tuple(lights),
                                       light_model=dl.LightModel(**lm_kw),
                                       light_space=("world",) * len(lights)), jnp.float32)
     st = dl.scene_structure(scene)

@@ -35,10 +35,12 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+from scenes import cast  # noqa: E402
+from scenes import torus_256 as _torus_256  # noqa: E402
+
 import difflight as dl  # noqa: E402
 import fitting  # noqa: E402
 
-WHITE = (1.0, 1.0, 1.0, 1.0)
 # shininess 45 is not on the warm start's grid (fitting._warmstart.SHININESS_GRID)
 TRUTH = dl.Material(ambient=(0.2, 0.1, 0.05, 1.0), diffuse=(0.7, 0.3, 0.2, 1.0),
                     specular=(0.5, 0.5, 0.5, 1.0), shininess=45.0)
@@ -47,32 +49,14 @@ START = dl.Material(ambient=(0.5, 0.5, 0.5, 1.0), diffuse=(0.3, 0.5, 0.8, 1.0),
 ADAM_RATES = (3e-2, 1e-1, 3e-1)   # bracketing the best rate (0.1 was the best of 0.01-0.1)
 
 
-def _cast(tree, dtype):
-    return jax.tree_util.tree_map(
-        lambda x: x.astype(dtype) if isinstance(x, jax.Array) and jnp.issubdtype(
-            x.dtype, jnp.floating) else x, tree)
-
-
 def torus_256(dtype=jnp.float64):
-    """benchmarks/scenes.py's torus-256 when present, else the same scene built here."""
-    try:
-        from scenes import torus_256 as make  # type: ignore
-        return _cast(make(), dtype)
-    except ImportError:
-        pass
-    mesh = dl.torus(1.0, 0.4, 48, 24)
-    cam = dl.Camera.look_at((0.0, -3.0, 2.5), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), fovy=45.0,
-                            aspect=1.0, near=0.1, far=100.0)
-    light = dl.Light.point((2.0, -2.0, 3.0), diffuse=WHITE, specular=WHITE)
-    scene = dl.Scene(objects=[dl.Object(mesh=mesh, material=TRUTH, shading="phong")],
-                     lights=[light], camera=cam, width=256, height=256,
-                     raster=dl.RasterSettings(mode="hard"))
-    return _cast(scene, dtype)
+    """benchmarks/scenes.py's torus-256 in `dtype` (its material is replaced by every run)."""
+    return _torus_256(dtype=dtype)
 
 
 def with_material(scene, m):
     import equinox as eqx
-    return eqx.tree_at(lambda s: s.objects[0].material, scene, _cast(m, scene.background.dtype))
+    return eqx.tree_at(lambda s: s.objects[0].material, scene, cast(m, scene.background.dtype))
 
 
 def truth_vector():

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 import difflight as dl
 
-__all__ = ["torus_256", "torus_faces", "mesh_100k", "MATERIAL", "LIGHT"]
+__all__ = ["torus_256", "torus_faces", "mesh_100k", "MATERIAL", "LIGHT", "cast"]
 
 MATERIAL = dl.Material(ambient=(0.2, 0.1, 0.1, 1.0), diffuse=(0.7, 0.3, 0.2, 1.0),
                        specular=(0.6, 0.6, 0.6, 1.0), shininess=32.0)
@@ -23,7 +23,8 @@ LIGHT = dl.Light.point((2.0, -2.0, 3.0), diffuse=(1.0, 1.0, 1.0, 1.0),
                        specular=(1.0, 1.0, 1.0, 1.0))
 
 
-def _cast(tree, dtype):
+def cast(tree, dtype):
+    """Every inexact array of `tree` as `dtype`."""
     import equinox as eqx
     import jax
     return jax.tree_util.tree_map(
@@ -43,7 +44,7 @@ def torus_faces(n_major: int = 48, n_minor: int = 24, size: int = 256, *,
                      raster=dl.RasterSettings(mode=mode, sigma=sigma, gamma=gamma,
                                               candidates=candidates, tile=tile,
                                               samples=samples))
-    return _cast(scene, dtype)
+    return cast(scene, dtype)
 
 
 def torus_256(**kwargs) -> dl.Scene:
