@@ -14,7 +14,8 @@ Free geometry, camera or raster fields use `difflight.render` each evaluation.
 **Terms path.** When only materials are free (the default: ambient, diffuse, specular,
 shininess), the lights are held too, and GL's colour is affine in the material colours and a
 power in the shininess: the light terms (`difflight.lighting_terms`: normals, attenuation,
-spots, half vectors) are computed once per solve, before the loop, and each residual runs only
+spots, half vectors) are computed once per fit, in `prepare` with the visibility, and shared by
+the warm start and the solve; each residual runs only
 `difflight.shade_live`: the materials applied to the terms, gathered into the pixels some
 fragment covers. The residual then has only those rows (background pixels cannot change;
 their constant sum of squares is added to the reported loss, RMS and history). Measured on
@@ -245,6 +246,7 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
     terms = (fast and backend.lighting_terms is not None and backend.shade_terms is not None
              and all(_is_material(p) for p in params))
     view_fns, view_scenes, frags, effects, tgts, wts, chans = [], [], [], [], [], [], []
+    term_list = []
     m = 0
     for t, (tgt, v) in enumerate(zip(tlist, vlist, strict=True)):
         if v is None:
@@ -265,6 +267,8 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
         if reuse is not None:
             effects.append(reuse.structure.effects[t])
             frags.append(reuse.data["frags"][t])
+            if terms:
+                term_list.append(reuse.data["terms"][t])
         else:
             eff = backend.scene_effects(vs, free=paths)
             soft = _softness(params, x0, spot_softness)
@@ -272,18 +276,24 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
                 eff = tuple(dataclasses.replace(e, spot_softness=soft) for e in eff)
             effects.append(tuple(eff))
             frags.append(backend.rasterize(vs) if fast else None)
+            if terms:   # once per fit, shared by the warm start and the solve (_fit docs)
+                term_list.append(backend.lighting_terms(vs, frags[-1], effects=effects[-1]))
         view_fns.append(fn)
         view_scenes.append(None if fn is not None else (None if v is None else vs))
         tgts.append(jnp.asarray(img[..., :len(ch)], dtype))
         wts.append(jnp.asarray(w, dtype))
         chans.append(ch)
     lives = None
-    if terms and backend.live_pixels is not None and backend.shade_live is not None:
+    if reuse is not None and "live" in reuse.data:
+        lives = list(reuse.data["live"])
+    elif terms and backend.live_pixels is not None and backend.shade_live is not None:
         lives = [backend.live_pixels(f) for f in frags]
     structure = Structure(params=params, effects=tuple(effects), view_fns=tuple(view_fns),
                           fast=fast, channels=tuple(chans), backend=backend, terms=terms)
     data = dict(scene=scene, views=tuple(view_scenes), frags=tuple(frags), targets=tuple(tgts),
                 weights=tuple(wts), consts=consts)
+    if terms:
+        data["terms"] = tuple(term_list)
     if lives is not None:
         data.update(live=tuple(lives), dead=tuple(
             jnp.asarray(_dead_mask(lv, img.shape[:2]), dtype)
@@ -312,22 +322,6 @@ def _is_material(p: F.FreeParam) -> bool:
 
 
 # --- the compiled residual and program -----------------------------------------------------------
-
-def with_terms(st: Structure, data: dict) -> dict:
-    """`data` with the light terms of every view (when only materials are free): computed once
-    per compiled solve, before the loop; the residual then re-runs only `shade_terms`."""
-    if not st.terms or "terms" in data:
-        return data
-    out = []
-    for t in range(len(st.effects)):
-        fn = st.view_fns[t]
-        if fn is not None:
-            sc = fn(data["scene"])
-        else:
-            sc = data["views"][t] if data["views"][t] is not None else data["scene"]
-        out.append(st.backend.lighting_terms(sc, data["frags"][t], effects=st.effects[t]))
-    return dict(data, terms=tuple(out))
-
 
 def _rows(data: dict, t: int, a, live: bool):
     """An (H, W, C) array as residual rows: every pixel, or only the live ones (`LivePixels`)."""
@@ -424,7 +418,6 @@ def solve_program(tree):
 
 def solve_core(st: Structure, cfg: Config, solver, data: dict, z0):
     """Solver loop, final residual, the Jacobian's R factor and the chart Jacobian G."""
-    data = with_terms(st, data)
     dead = dead_rss(st, data, z0)          # constant: the rows the terms path leaves out
     y, n, res, hist, phist = solve_loop(
         solver, lambda z, d: residual_of_z(st, d, z), z0, data,
@@ -458,7 +451,6 @@ def warm_program(tree):
 
 
 def warm_core(st: Structure, grid: bool, data: dict, z0):
-    data = with_terms(st, data)
     return _warm_start(lambda z: residual_of_z(st, data, z), z0, saturated_mask(st, data),
                        st.params, grid=grid)
 

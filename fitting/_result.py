@@ -71,8 +71,8 @@ class FitResult:
     - `steps`: solver steps; `compile_time`, `solve_time`, `warm_start_time` (seconds; the solve
       time excludes compilation and includes the warm start); `history`: the loss per step;
       `param_history`: the fitted components per step (rows), in scene units.
-    - `prepare_time`: host preparation (rasterising the views once, effects); `fast_path`:
-      visibility was cached; `terms_path`: only materials were free, so the light terms were
+    - `prepare_time`: host preparation (rasterising the views once, effects, light terms);
+      `fast_path`: visibility was cached; `terms_path`: only materials were free, so the light terms were
       computed once and each residual re-ran only the materials (`difflight.lighting_terms`);
       `spot_softness`: the spot-edge width used (0: GL's hard edge).
     - `warnings`: undetermined combinations, parameters at bounds; `undetermined`: the
