@@ -40,10 +40,12 @@ from ._fit import (
     _targets_list,
     build_result,
     default_tolerances,
+    lm_for,
     prepare,
     solve_core,
     warm_core,
 )
+from ._normal_lm import NormalLevenbergMarquardt
 from ._result import FitResult
 from ._solve import ProgressHook, compiled, history_size
 from ._solvers import is_least_squares, make_solver
@@ -200,11 +202,13 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
                                 spot_softness=spot_softness,
                                 reuse=problems[0] if shared_scene and b else None))
     st = problems[0].structure
+    opt = lm_for(solver, opt, problems[0], rtol, atol)
     for b, p in enumerate(problems[1:], 1):
         if p.structure != st:
             raise ValueError(f"fit_batch: item {b} has another structure than item 0 (free "
                              "paths, effects, image sizes or views differ); fit it apart")
-    per_item = ("targets", "weights") if shared_scene else tuple(problems[0].data)
+    per_item = (tuple(k for k in ("targets", "weights", "live_rows") if k in problems[0].data)
+                if shared_scene else tuple(problems[0].data))
     shared = {k: v for k, v in problems[0].data.items() if k not in per_item}
     batched = dict(data=_stack([{k: p.data[k] for k in per_item} for p in problems]),
                    z0=jnp.stack([p.z0 for p in problems]))
@@ -256,6 +260,7 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
         results.append(build_result(problems[b], ob, solver_name=solver_name, rms_tol=rms_tol,
                                     noise=noise, compile_time=compile_time,
                                     solve_time=solve_time, warm_time=warm_time,
-                                    scene=scene_list[b], views=views))
+                                    scene=scene_list[b], views=views,
+                                    compressed=isinstance(opt, NormalLevenbergMarquardt)))
     return BatchFitResult(results=results, compile_time=compile_time, solve_time=solve_time,
                           devices=n_dev, sharding=sharding, output_devices=out_devices)

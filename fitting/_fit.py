@@ -42,9 +42,18 @@ import numpy as np
 from difflight._tracing import count_trace
 
 from . import _free as F
+from ._normal_lm import NormalLevenbergMarquardt
 from ._result import FitResult, ParameterRow
 from ._solve import ProgressHook, compiled, history_size, solve_loop
-from ._solvers import extra_message, is_least_squares, make_solver, result_message, result_name
+from ._solvers import (
+    extra_message,
+    is_least_squares,
+    make_solver,
+    normal_lm,
+    result_message,
+    result_name,
+)
+from ._sparse_jac import channel_pattern, sparse_normal_equations
 from ._uncertainty import NOISE_8BIT, analyse
 from ._warmstart import warm_start as _warm_start
 
@@ -295,6 +304,12 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
     if terms:
         data["terms"] = tuple(term_list)
     if lives is not None:
+        # per target (P, C) rows of the target and of the weight (0 on padding rows): the
+        # residual's constants, gathered here rather than in every evaluation
+        data["live_rows"] = tuple(
+            (tg.reshape(-1, tg.shape[-1])[lv.pixels],
+             jnp.broadcast_to(w, tg.shape).reshape(-1, tg.shape[-1])[lv.pixels]
+             * lv.valid[:, None]) for tg, w, lv in zip(tgts, wts, lives, strict=True))
         data.update(live=tuple(lives), dead=tuple(
             jnp.asarray(_dead_mask(lv, img.shape[:2]), dtype)
             for lv, img in zip(lives, tgts, strict=True)))
@@ -357,13 +372,15 @@ def model_residual(st: Structure, data: dict, values: list, live: bool = True):
         else:
             img = st.backend.render(sc, effects=st.effects[t])
         n_ch = len(st.channels[t])  # (0, 1, 2) or (0, 1, 2, 3): a slice, not a gather
-        tgt = data["targets"][t]
-        w = _rows(data, t, jnp.broadcast_to(data["weights"][t], tgt.shape), live)
-        if live and "live" in data:
-            w = w * data["live"][t].valid[:, None]
-        if img.ndim == 3:
-            img = _rows(data, t, img, live)
-        r = (img[..., :n_ch] - _rows(data, t, tgt, live)) * w
+        if live and "live_rows" in data:      # the live rows of target and weight, gathered once
+            tgt_rows, w_rows = data["live_rows"][t]
+            r = (img[..., :n_ch] - tgt_rows) * w_rows
+        else:
+            tgt = data["targets"][t]
+            w = jnp.broadcast_to(data["weights"][t], tgt.shape)
+            if img.ndim == 3:
+                img = _rows(data, t, img, live)
+            r = (img[..., :n_ch] - _rows(data, t, tgt, live)) * _rows(data, t, w, live)
         out.append(r.reshape(-1))
     return jnp.concatenate(out)
 
@@ -416,14 +433,36 @@ def solve_program(tree):
     return solve_core(*tree)
 
 
+def _normal_equations(st: Structure, data: dict):
+    """The sparse normal equations of the terms path's residual (`fitting._sparse_jac`), or
+    None where its channel pattern does not hold."""
+    pattern = channel_pattern(st.params) if st.terms else None
+    if pattern is None or "live" not in data:
+        return None
+    blocks = tuple((int(data["live"][t].pixels.shape[0]), st.channels[t])
+                   for t in range(len(st.effects)))
+    return sparse_normal_equations(lambda z, d: residual_of_z(st, d, z), pattern, blocks)
+
+
+def lm_for(solver, opt, problem: Problem, rtol: float, atol: float):
+    """`opt`, or for the name "lm" on a problem with sparse normal equations (the terms path)
+    the same Levenberg-Marquardt on them (`NormalLevenbergMarquardt`)."""
+    if (isinstance(solver, str) and solver.lower() == "lm"
+            and _normal_equations(problem.structure, problem.data) is not None):
+        return normal_lm(rtol, atol)
+    return opt
+
+
 def solve_core(st: Structure, cfg: Config, solver, data: dict, z0):
     """Solver loop, final residual, the Jacobian's R factor and the chart Jacobian G."""
     dead = dead_rss(st, data, z0)          # constant: the rows the terms path leaves out
+    ne = (_normal_equations(st, data) if isinstance(solver, NormalLevenbergMarquardt)
+          else None)
     y, n, res, hist, phist = solve_loop(
         solver, lambda z, d: residual_of_z(st, d, z), z0, data,
         least_squares=cfg.least_squares, max_steps=data["max_steps"], history=cfg.history,
         to_params=lambda z: _flat(F.to_scene(st.params, data["consts"], z)), progress=cfg.progress,
-        loss_offset=0.5 * dead)
+        loss_offset=0.5 * dead, normal_equations=ne)
     x = F.to_scene(st.params, data["consts"], y)
     r = residual_of_z(st, data, y)
     out = dict(z=y, x=_flat(x), steps=n, code=res._value, history=hist, param_history=phist,
@@ -468,7 +507,7 @@ def _block(tree):
 
 def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, noise,
                  compile_time: float, solve_time: float, warm_time: float, scene,
-                 views) -> FitResult:
+                 views, compressed: bool = False) -> FitResult:
     """Host side: fitted scenes, the parameter table, uncertainty, verdict."""
     st = problem.structure
     params = st.params
@@ -532,7 +571,7 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
                      warnings=warnings, undetermined=combos, sigma=sigma, solver=solver_name,
                      free=tuple(p.path for p in params), singular_values=sv,
                      prepare_time=problem.prepare_time, fast_path=st.fast,
-                     terms_path=st.terms,
+                     terms_path=st.terms, compressed_jacobian=compressed,
                      spot_softness=_effects_softness(st.effects))
 
 
@@ -585,6 +624,7 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
     problem = prepare(scene, targets, free, views=views, masks=masks, weights=weights,
                       backend=backend, spot_softness=spot_softness)
     st = problem.structure
+    opt = lm_for(solver, opt, problem, rtol, atol)
     compile_time = warm_time = 0.0
     z0 = problem.z0
     if warm_start:
@@ -610,4 +650,5 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
     solve_time = time.perf_counter() - t0 + warm_time
     return build_result(problem, out, solver_name=solver_name, rms_tol=rms_tol, noise=noise,
                         compile_time=compile_time, solve_time=solve_time, warm_time=warm_time,
-                        scene=scene, views=views)
+                        scene=scene, views=views,
+                        compressed=isinstance(opt, NormalLevenbergMarquardt))

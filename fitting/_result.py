@@ -72,8 +72,12 @@ class FitResult:
       time excludes compilation and includes the warm start); `history`: the loss per step;
       `param_history`: the fitted components per step (rows), in scene units.
     - `prepare_time`: host preparation (rasterising the views once, effects, light terms);
-      `fast_path`: visibility was cached; `terms_path`: only materials were free, so the light terms were
-      computed once and each residual re-ran only the materials (`difflight.lighting_terms`);
+      `fast_path`: visibility was cached; `terms_path`: only materials were free, so the light
+      terms were computed once and each residual re-ran only the materials
+      (`difflight.lighting_terms`);
+      `compressed_jacobian`: "lm" ran on normal equations assembled from a compressed
+      Jacobian (one forward-mode product per group of columns that move disjoint colour
+      channels, `fitting._sparse_jac`) instead of the materialised one: same iterates;
       `spot_softness`: the spot-edge width used (0: GL's hard edge).
     - `warnings`: undetermined combinations, parameters at bounds; `undetermined`: the
       combinations as tuples of field paths; `sigma`: `sqrt(RSS / (m - n))`.
@@ -105,6 +109,7 @@ class FitResult:
     fast_path: bool = True
     spot_softness: float = 0.0
     terms_path: bool = False
+    compressed_jacobian: bool = False
 
     # --- views of the table ---------------------------------------------------------------
     def _by_path(self, attr: str) -> dict[str, np.ndarray]:

@@ -116,7 +116,8 @@ def history_size(max_steps: int) -> int:
 
 
 def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
-               history: int, to_params: Callable, progress: bool, loss_offset=0.0):
+               history: int, to_params: Callable, progress: bool, loss_offset=0.0,
+               normal_equations: Callable | None = None):
     """Run `solver` from `y0` on `residual_fn(y, args) -> residual vector` (inside a jit).
 
     Least-squares solvers see the residual vector, minimisers `0.5 * sum(r^2)`.
@@ -125,7 +126,8 @@ def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
     loss (and `to_params(y)`) at the point step k + 1 evaluated (the accepted point for LM,
     GN, Dogleg, BFGS). Unused entries are NaN. `loss_offset` (constant residual rows left
     out of `residual_fn`, as 0.5 * their sum of squares) is added to the history and to what
-    the progress hook sees, not to what the solver sees.
+    the progress hook sees, not to what the solver sees. `normal_equations(y, args) -> (r,
+    J^T r, J^T J)` is handed to solvers that take it (`NormalLevenbergMarquardt`).
     """
     if least_squares:
         def fn(y, a):
@@ -141,6 +143,11 @@ def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
     fn = eqx.filter_closure_convert(fn, y0, args)
     f_struct, aux_struct = fn.out_struct
     options: dict = {}
+    if normal_equations is not None:
+        def ne(y, a):
+            r, g, H = normal_equations(y, a)
+            return r, g, H, 0.5 * jnp.sum(r * r)
+        options["normal_equations"] = ne
     tags = frozenset()
     state = solver.init(fn, y0, args, options, f_struct, aux_struct, tags)
     terminate, result = solver.terminate(fn, y0, args, options, state, tags)

@@ -24,6 +24,8 @@ import lineax as lx
 import optax
 import optimistix as optx
 
+from ._normal_lm import NormalLevenbergMarquardt
+
 __all__ = ["make_solver", "is_least_squares", "result_name", "result_message", "SOLVERS"]
 
 SOLVERS = ("lm", "gn", "dogleg", "bfgs", "adam")
@@ -56,6 +58,12 @@ def _named(name: str, rtol: float, atol: float, learning_rate: float):
     if name == "adam":
         return optx.OptaxMinimiser(optax.adam(learning_rate), rtol=rtol, atol=atol)
     raise AssertionError(name)
+
+
+@functools.lru_cache(maxsize=64)
+def normal_lm(rtol: float, atol: float):
+    """"lm" where the problem assembles its own normal equations (`fitting._normal_lm`)."""
+    return NormalLevenbergMarquardt(rtol=float(rtol), atol=float(atol))
 
 
 def make_solver(solver, rtol: float, atol: float, learning_rate: float = 1e-2):

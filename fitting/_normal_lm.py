@@ -1,0 +1,127 @@
+"""Levenberg-Marquardt on normal equations the problem assembles itself.
+
+`optimistix.LevenbergMarquardt` is a Gauss-Newton loop with optimistix's
+`DampedNewtonDescent` and `ClassicalTrustRegion`. It takes the Jacobian as a linear operator
+from `jax.linearize` of the residual; lineax's `Normal(Cholesky())` then materialises it (one
+forward-mode product per parameter, an (m x n) matrix) and forms `J^T J`. When the problem
+knows a cheaper way to the normal equations (`J^T r`, `J^T J`), e.g. a Jacobian that is sparse
+in a known pattern (`fitting._sparse_jac`), `NormalLevenbergMarquardt` runs the same loop on
+them: the same descent (`(J^T J + lambda I) step = -J^T r`, through
+`optimistix.FunctionInfo.EvalGradHessian`, whose predicted reduction
+`g^T d + d^T J^T J d / 2` is the one optimistix computes from `J d`), the same trust region
+and the same termination test (optimistix's Cauchy test on `y` and on the residual vector),
+so its iterates are `optimistix.LevenbergMarquardt`'s to rounding (tested).
+
+The normal equations come from `options["normal_equations"]`: a function
+`(y, args) -> (residual, J^T residual, J^T J, aux)`. Without it they are formed densely from
+`jax.jacfwd` of `fn` (the generic case, and the reference the tests compare with).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import optimistix as optx
+from jaxtyping import Array, Bool, Int, PyTree
+
+__all__ = ["NormalLevenbergMarquardt", "dense_normal_equations"]
+
+_Info = optx.FunctionInfo.EvalGradHessian
+
+
+def dense_normal_equations(fn: Callable, y: Array, args: PyTree):
+    """`(r, J^T r, J^T J, aux)` of a least-squares `fn(y, args) -> (r, aux)` with `J` from
+    `jax.jacfwd` (y a flat vector, r a vector)."""
+    r, lin, aux = jax.linearize(lambda z: fn(z, args), y, has_aux=True)
+    J = jax.vmap(lin, out_axes=1)(jnp.eye(y.shape[0], dtype=y.dtype))
+    return r, J.T @ r, J.T @ J, aux
+
+
+def _cauchy(rtol, atol, norm, y, y_diff, f, f_diff):
+    """optimistix's Cauchy termination: small change of both `y` and the residual."""
+    y_ok = norm(jnp.abs(y_diff) / (atol + rtol * jnp.abs(y))) < 1
+    f_ok = norm(jnp.abs(f_diff) / (atol + rtol * jnp.abs(f))) < 1
+    return y_ok & f_ok
+
+
+class _State(eqx.Module):
+    first_step: Bool[Array, ""]
+    y_eval: Array
+    search_state: Any
+    f_info: _Info
+    residual: Array
+    aux: Any
+    descent_state: Any
+    terminate: Bool[Array, ""]
+    result: optx.RESULTS
+    num_steps: Int[Array, ""]
+    num_accepted_steps: Int[Array, ""]
+
+
+class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
+    """optimistix's Levenberg-Marquardt (damped-Newton descent, classical trust region,
+    Cauchy termination) on normal equations from `options["normal_equations"]` (module
+    docs). `y` must be a flat vector and the residual a vector."""
+
+    rtol: float
+    atol: float
+    norm: Callable = optx.max_norm
+    descent: optx.DampedNewtonDescent = optx.DampedNewtonDescent(linear_solver=lx.Cholesky())
+    search: optx.ClassicalTrustRegion = optx.ClassicalTrustRegion()
+
+    def _normal(self, fn, y, args, options):
+        ne = options.get("normal_equations")
+        r, g, H, aux = (ne(y, args) if ne is not None else dense_normal_equations(fn, y, args))
+        hess = lx.MatrixLinearOperator(H, lx.positive_semidefinite_tag)
+        return _Info(0.5 * jnp.sum(r * r), g, hess), r, aux
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
+        info_struct, r_struct, _ = eqx.filter_eval_shape(self._normal, fn, y, args, options)
+        info = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), info_struct)
+        return _State(first_step=jnp.array(True), y_eval=y,
+                      search_state=self.search.init(y, info_struct), f_info=info,
+                      residual=jnp.zeros(r_struct.shape, r_struct.dtype),
+                      aux=jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
+                                                 aux_struct),
+                      descent_state=self.descent.init(y, info_struct),
+                      terminate=jnp.array(False), result=optx.RESULTS.successful,
+                      num_steps=jnp.array(0), num_accepted_steps=jnp.array(0))
+
+    def step(self, fn, y, args, options, state: _State, tags):
+        info_eval, r_eval, aux_eval = self._normal(fn, state.y_eval, args, options)
+        step_size, accept, search_result, search_state = self.search.step(
+            state.first_step, y, state.y_eval, state.f_info, info_eval, state.search_state)
+
+        def accepted(descent_state):
+            descent_state = self.descent.query(state.y_eval, info_eval, descent_state)
+            terminate = _cauchy(self.rtol, self.atol, self.norm, state.y_eval,
+                                state.y_eval - y, r_eval, r_eval - state.residual)
+            return state.y_eval, info_eval, r_eval, aux_eval, descent_state, terminate
+
+        def rejected(descent_state):
+            return y, state.f_info, state.residual, state.aux, descent_state, jnp.array(False)
+
+        y, info, r, aux, descent_state, terminate = jax.lax.cond(
+            accept, accepted, rejected, state.descent_state)
+        y_descent, descent_result = self.descent.step(step_size, descent_state)
+        result = optx.RESULTS.where(search_result == optx.RESULTS.successful, descent_result,
+                                    search_result)
+        prev_aux = jax.tree_util.tree_map(lambda a, b: jnp.where(state.first_step, a, b), aux,
+                                          state.aux)
+        new = _State(first_step=jnp.array(False), y_eval=y + y_descent,
+                     search_state=search_state, f_info=info, residual=r, aux=aux,
+                     descent_state=descent_state, terminate=terminate, result=result,
+                     num_steps=state.num_steps + 1,
+                     num_accepted_steps=state.num_accepted_steps + jnp.where(accept, 1, 0))
+        return y, new, prev_aux
+
+    def terminate(self, fn, y, args, options, state: _State, tags):
+        return state.terminate, state.result
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        return y, aux, {}
