@@ -29,7 +29,10 @@ class LivePixels(eqx.Module):
     - `pixels`: flat index `row * W + col` of each (padding: 0);
     - `slots`: (P, M) positions in `fragments.slots` of the slots inside the pixel (padding:
       one past the end, gathered as 0);
-    - `background`, `coverage`: the pixel's background weight and alpha (box-filtered).
+    - `background`, `coverage`: the pixel's background weight and alpha (box-filtered);
+    - `in_order` (static): the table is the identity (hard mode without supersampling: one
+      slot per covered pixel, the slots in pixel order, as many, padding weightless), so
+      `shade_live` skips the gather.
     """
 
     pixels: Array
@@ -37,6 +40,7 @@ class LivePixels(eqx.Module):
     valid: Array
     background: Array
     coverage: Array
+    in_order: bool = eqx.field(default=False, static=True)
 
 
 def _round_pow2(n: int) -> int:
@@ -79,8 +83,13 @@ def live_pixels(fragments: Fragments) -> LivePixels:
     if S > 1:
         bgw = bgw.reshape(HS // S, S, W, S).mean(axis=(1, 3))
         cov = cov.reshape(HS // S, S, W, S).mean(axis=(1, 3))
+    # hard mode without supersampling: one slot per pixel, the slots already in pixel order
+    # (and as many), padding slots weightless: the gather is the identity and is skipped
+    n = uniq.size
+    in_order = bool(M == 1 and n_proc == P and np.array_equal(table[:n, 0], np.arange(n))
+                    and not ok[n:].any())
     return LivePixels(pixels=jnp.asarray(pixels), slots=jnp.asarray(table),
-                      valid=jnp.asarray(valid),
+                      valid=jnp.asarray(valid), in_order=in_order,
                       background=jnp.asarray(bgw.reshape(-1)[pixels], dtype),
                       coverage=jnp.asarray(cov.reshape(-1)[pixels], dtype))
 
@@ -94,7 +103,10 @@ def shade_live(scene, fragments: Fragments, terms: SceneTerms, live: LivePixels,
         raise ValueError("effects differ from those the terms were made with")
     contrib, _ = slot_colours(scene, fragments, terms.effects, terms)
     S = fragments.samples
-    rgb = jnp.take(contrib, live.slots, axis=0, mode="fill", fill_value=0).sum(axis=1)
+    if live.in_order:
+        rgb = contrib
+    else:
+        rgb = jnp.take(contrib, live.slots, axis=0, mode="fill", fill_value=0).sum(axis=1)
     if S > 1:
         rgb = rgb / (S * S)
     bg = jnp.asarray(scene.background, contrib.dtype)

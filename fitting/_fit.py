@@ -403,7 +403,11 @@ def dead_rss(st: Structure, data: dict, z):
 
 
 def residual_of_z(st: Structure, data: dict, z):
-    return model_residual(st, data, F.to_scene(st.params, data["consts"], z))
+    # The barrier: the chart's values (bounds folding, a few scalar ops per parameter) are
+    # computed once; XLA:CPU would fuse them into the per-pixel loops and recompute them for
+    # every residual entry (every solver and the gradient alike).
+    return model_residual(st, data, jax.lax.optimization_barrier(
+        F.to_scene(st.params, data["consts"], z)))
 
 
 def saturated_mask(st: Structure, data: dict):
@@ -435,13 +439,35 @@ def solve_program(tree):
 
 def _normal_equations(st: Structure, data: dict):
     """The sparse normal equations of the terms path's residual (`fitting._sparse_jac`), or
-    None where its channel pattern does not hold."""
+    None where its channel pattern does not hold.
+
+    The forward-mode products are taken in scene units and the chart (bounds folding,
+    elementwise for these parameters: `dx/dz` diagonal) is applied to the small `J^T J`
+    after: differentiated through inside, its few scalar ops per parameter were fused into the
+    per-pixel loops and recomputed for every residual entry and product (most of the step's
+    time on XLA:CPU); the values themselves go in through an optimisation barrier."""
     pattern = channel_pattern(st.params) if st.terms else None
     if pattern is None or "live" not in data:
         return None
     blocks = tuple((int(data["live"][t].pixels.shape[0]), st.channels[t])
                    for t in range(len(st.effects)))
-    return sparse_normal_equations(lambda z, d: residual_of_z(st, d, z), pattern, blocks)
+    sizes = np.cumsum([p.n_comp for p in st.params])[:-1]
+
+    def residual_of_x(x, d):
+        return model_residual(st, d, jnp.split(x, sizes))
+
+    normal_x = sparse_normal_equations(residual_of_x, pattern, blocks)
+
+    def normal(z, d):
+        def chart(zz):
+            return _flat(F.to_scene(st.params, d["consts"], zz))
+        # the barrier: the same for the chart's values (computed once, not per entry)
+        x = jax.lax.optimization_barrier(chart(z))
+        D = jax.jacfwd(chart)(z)                          # diagonal here
+        r, g, H = normal_x(x, d)
+        return r, D.T @ g, D.T @ H @ D
+
+    return normal
 
 
 def lm_for(solver, opt, problem: Problem, rtol: float, atol: float):

@@ -157,3 +157,29 @@ def test_terms_carry_their_effects():
         dl.shade_terms(_with_materials(scene, OTHER), frags, terms, effects=shiny_eff)
     img = dl.shade_terms(dull, frags, terms)
     np.testing.assert_allclose(img, dl.shade_fragments(dull, frags), atol=1e-12)
+
+
+@pytest.mark.parametrize("mode,samples,in_order", [("hard", 1, True), ("hard", 2, False),
+                                                   ("soft", 1, False)])
+def test_shade_live_equals_the_image_at_the_live_pixels(mode, samples, in_order):
+    """Hard mode without supersampling has one slot per covered pixel, in pixel order: the
+    gather table is the identity and is skipped; the others gather. Same colours either way."""
+    scene = _scene(mode)
+    scene = eqx.tree_at(lambda s: s.raster, scene,
+                        dataclasses.replace(scene.raster, samples=samples))
+    scene = eqx.tree_at(lambda s: s.background, scene, jnp.asarray([0.1, 0.2, 0.3, 1.0]))
+    frags = dl.rasterize(scene)
+    eff = dl.scene_effects(scene, free=FREE)
+    terms = dl.lighting_terms(scene, frags, effects=eff)
+    live = dl.live_pixels(frags)
+    assert live.in_order is in_order
+    valid = np.asarray(live.valid)
+    assert valid.sum() > 200 and not valid.all()         # padding rows are there
+    for sc in (scene, _with_materials(scene, OTHER)):
+        img = np.asarray(dl.shade_terms(sc, frags, terms, effects=eff)).reshape(-1, 4)
+        got = np.asarray(jax.jit(lambda s: dl.shade_live(s, frags, terms, live, eff))(sc))
+        np.testing.assert_allclose(got[valid], img[np.asarray(live.pixels)[valid]], rtol=0,
+                                   atol=1e-12)
+        np.testing.assert_allclose(got[~valid, :3], np.broadcast_to(
+            np.asarray(live.background)[~valid, None] * [0.1, 0.2, 0.3], got[~valid, :3].shape),
+            atol=1e-12)
