@@ -49,7 +49,7 @@ from ._solvers import (
     extra_message,
     is_least_squares,
     make_solver,
-    normal_lm,
+    on_normal_equations,
     result_message,
     result_name,
 )
@@ -471,11 +471,11 @@ def _normal_equations(st: Structure, data: dict):
 
 
 def lm_for(solver, opt, problem: Problem, rtol: float, atol: float):
-    """`opt`, or for the name "lm" on a problem with sparse normal equations (the terms path)
-    the same Levenberg-Marquardt on them (`NormalLevenbergMarquardt`)."""
-    if (isinstance(solver, str) and solver.lower() == "lm"
+    """`opt`, or for the names "lm", "gn", "dogleg" on a problem with sparse normal equations
+    (the terms path) the same solver on them (`fitting._normal_lm`)."""
+    if (isinstance(solver, str) and solver.lower() in ("lm", "gn", "dogleg")
             and _normal_equations(problem.structure, problem.data) is not None):
-        return normal_lm(rtol, atol)
+        return on_normal_equations(solver.lower(), rtol, atol)
     return opt
 
 

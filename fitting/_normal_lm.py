@@ -1,4 +1,4 @@
-"""Levenberg-Marquardt on normal equations the problem assembles itself.
+"""Levenberg-Marquardt (and Gauss-Newton, Dogleg) on normal equations the problem assembles.
 
 `optimistix.LevenbergMarquardt` is a Gauss-Newton loop with optimistix's
 `DampedNewtonDescent` and `ClassicalTrustRegion`. It takes the Jacobian as a linear operator
@@ -10,7 +10,10 @@ them: the same descent (`(J^T J + lambda I) step = -J^T r`, through
 `optimistix.FunctionInfo.EvalGradHessian`, whose predicted reduction
 `g^T d + d^T J^T J d / 2` is the one optimistix computes from `J d`), the same trust region
 and the same termination test (optimistix's Cauchy test on `y` and on the residual vector),
-so its iterates are `optimistix.LevenbergMarquardt`'s to rounding (tested).
+so its iterates are `optimistix.LevenbergMarquardt`'s to rounding (tested). With
+`descent=optimistix.NewtonDescent(...)`, `search=optimistix.LearningRate(1.0)` it is
+`optimistix.GaussNewton`, with `optimistix.DoglegDescent` and the trust region
+`optimistix.Dogleg` (`normal_gauss_newton`, `normal_dogleg`).
 
 The normal equations come from `options["normal_equations"]`: a function
 `(y, args) -> (residual, J^T residual, J^T J, aux)`. Without it they are formed densely from
@@ -29,7 +32,8 @@ import lineax as lx
 import optimistix as optx
 from jaxtyping import Array, Bool, Int, PyTree
 
-__all__ = ["NormalLevenbergMarquardt", "dense_normal_equations"]
+__all__ = ["NormalLevenbergMarquardt", "dense_normal_equations", "normal_gauss_newton",
+           "normal_dogleg"]
 
 _Info = optx.FunctionInfo.EvalGradHessian
 
@@ -71,8 +75,8 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
     rtol: float
     atol: float
     norm: Callable = optx.max_norm
-    descent: optx.DampedNewtonDescent = optx.DampedNewtonDescent(linear_solver=lx.Cholesky())
-    search: optx.ClassicalTrustRegion = optx.ClassicalTrustRegion()
+    descent: optx.AbstractDescent = optx.DampedNewtonDescent(linear_solver=lx.Cholesky())
+    search: optx.AbstractSearch = optx.ClassicalTrustRegion()
 
     def _normal(self, fn, y, args, options):
         ne = options.get("normal_equations")
@@ -125,3 +129,17 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
 
     def postprocess(self, fn, y, aux, args, options, state, tags, result):
         return y, aux, {}
+
+
+def normal_gauss_newton(rtol: float, atol: float) -> NormalLevenbergMarquardt:
+    """`optimistix.GaussNewton` (full Newton steps, always accepted) on the normal equations."""
+    return NormalLevenbergMarquardt(rtol=rtol, atol=atol,
+                                    descent=optx.NewtonDescent(linear_solver=lx.Cholesky()),
+                                    search=optx.LearningRate(1.0))
+
+
+def normal_dogleg(rtol: float, atol: float) -> NormalLevenbergMarquardt:
+    """`optimistix.Dogleg` (Cauchy point to Newton step in a trust region) on them."""
+    return NormalLevenbergMarquardt(rtol=rtol, atol=atol,
+                                    descent=optx.DoglegDescent(linear_solver=lx.Cholesky()),
+                                    search=optx.ClassicalTrustRegion())

@@ -7,7 +7,9 @@
 | "dogleg" | `optimistix.Dogleg` | the residual vector |
 
 (LM, GN and Dogleg solve their linear steps through the normal equations, see
-`normal_solver`.)
+`normal_solver`. On `fit`'s terms path (only materials free) the names "lm", "gn", "dogleg"
+run the same optimistix descent and search on normal equations assembled from a compressed
+Jacobian, `on_normal_equations` / `fitting._normal_lm`: the same iterates, ~3x cheaper steps.)
 | "bfgs" | `optimistix.BFGS` | the loss `0.5 * sum(r^2)` |
 | "adam" | `optimistix.OptaxMinimiser(optax.adam(learning_rate))` | the loss |
 
@@ -24,7 +26,7 @@ import lineax as lx
 import optax
 import optimistix as optx
 
-from ._normal_lm import NormalLevenbergMarquardt
+from ._normal_lm import NormalLevenbergMarquardt, normal_dogleg, normal_gauss_newton
 
 __all__ = ["make_solver", "is_least_squares", "result_name", "result_message", "SOLVERS"]
 
@@ -61,9 +63,12 @@ def _named(name: str, rtol: float, atol: float, learning_rate: float):
 
 
 @functools.lru_cache(maxsize=64)
-def normal_lm(rtol: float, atol: float):
-    """"lm" where the problem assembles its own normal equations (`fitting._normal_lm`)."""
-    return NormalLevenbergMarquardt(rtol=float(rtol), atol=float(atol))
+def on_normal_equations(name: str, rtol: float, atol: float):
+    """"lm", "gn" or "dogleg" where the problem assembles its own normal equations
+    (`fitting._normal_lm`: the same optimistix descents, searches and termination)."""
+    make = {"lm": NormalLevenbergMarquardt, "gn": normal_gauss_newton,
+            "dogleg": normal_dogleg}[name]
+    return make(rtol=float(rtol), atol=float(atol))
 
 
 def make_solver(solver, rtol: float, atol: float, learning_rate: float = 1e-2):

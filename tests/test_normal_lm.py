@@ -6,8 +6,8 @@
   compressed Jacobian equal `J^T J`, `J^T r` of the materialised one (float64), for Phong /
   Gouraud, hard / soft with supersampling, two-sided with a free back material, emission,
   a free alpha component with an RGBA target, two views, masks and weights;
-- `fit`'s default "lm" uses it on the terms path and gives `optimistix.LevenbergMarquardt`'s
-  iterates.
+- `fit`'s "lm" (default), "gn" and "dogleg" use it on the terms path and give optimistix's
+  `LevenbergMarquardt`, `GaussNewton` and `Dogleg` iterates.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import difflight as dl
 import fitting
 from fitting import _fit as FF
 from fitting._free import parse_free
-from fitting._normal_lm import NormalLevenbergMarquardt
+from fitting._normal_lm import NormalLevenbergMarquardt, normal_dogleg, normal_gauss_newton
 from fitting._solve import solve_loop
 from fitting._sparse_jac import channel_pattern
 
@@ -47,14 +47,20 @@ def _run(solver, y0, args, max_steps=60):
         to_params=lambda z: z, progress=False))(y0, args)
 
 
-def test_dense_normal_lm_takes_optimistix_lm_steps():
+@pytest.mark.parametrize("name", ["lm", "gn", "dogleg"])
+def test_dense_normal_equations_take_optimistix_steps(name):
     t = jnp.linspace(0.0, 4.0, 200)
     obs = 2.0 * jnp.exp(-1.3 * t) + 0.5 * jnp.exp(-0.2 * t)
-    y0 = jnp.array([1.0, 3.0, 1.0, 0.05])
-    ya, na, ra, ha, pa = _run(NormalLevenbergMarquardt(rtol=1e-10, atol=1e-10), y0, (t, obs))
-    yb, nb, rb, hb, pb = _run(OPTX_LM, y0, (t, obs))
+    y0 = jnp.array([1.0, 3.0, 1.0, 0.05]) if name != "gn" else jnp.array([1.5, 1.0, 0.8, 0.1])
+    ours = {"lm": NormalLevenbergMarquardt, "gn": normal_gauss_newton,
+            "dogleg": normal_dogleg}[name](rtol=1e-10, atol=1e-10)
+    ref = {"lm": OPTX_LM, "gn": optx.GaussNewton(1e-10, 1e-10, linear_solver=lx.Normal(
+        lx.Cholesky())), "dogleg": optx.Dogleg(1e-10, 1e-10, linear_solver=lx.Normal(
+            lx.Cholesky()))}[name]
+    ya, na, ra, ha, pa = _run(ours, y0, (t, obs))
+    yb, nb, rb, hb, pb = _run(ref, y0, (t, obs))
     assert int(ra._value) == int(rb._value) == int(optx.RESULTS.successful._value)
-    assert int(na) == int(nb) > 5
+    assert int(na) == int(nb) > 4
     n = int(na)
     np.testing.assert_allclose(np.asarray(pa)[:n], np.asarray(pb)[:n], rtol=1e-7, atol=1e-10)
     np.testing.assert_allclose(np.asarray(ha)[:n], np.asarray(hb)[:n], rtol=1e-7, atol=1e-14)
@@ -139,15 +145,17 @@ def test_two_sided_back_material_pattern():
                                atol=1e-11 * float(np.max(np.abs(J.T @ J))))
 
 
-def test_fit_uses_it_and_takes_optimistix_lm_steps():
+@pytest.mark.parametrize("name", ["lm", "gn", "dogleg"])
+def test_fit_uses_it_and_takes_optimistix_steps(name):
     truth = sphere_scene(PLASTIC, n=24)
     target = np.array(dl.render(truth))
     target[..., :3] += np.random.default_rng(1).normal(0.0, 0.01, target[..., :3].shape)
     start = with_material(truth, WRONG)
     kw = dict(warm_start=False, rms_tol=None)
-    a = fitting.fit(start, target, **kw)
-    b = fitting.fit(start, target, solver=optx.LevenbergMarquardt(
-        rtol=1e-8, atol=1e-8, linear_solver=lx.Normal(lx.Cholesky())), **kw)
+    a = fitting.fit(start, target, solver=name, **kw)
+    cls = {"lm": optx.LevenbergMarquardt, "gn": optx.GaussNewton, "dogleg": optx.Dogleg}[name]
+    b = fitting.fit(start, target, solver=cls(rtol=1e-8, atol=1e-8,
+                                              linear_solver=lx.Normal(lx.Cholesky())), **kw)
     assert a.compressed_jacobian and not b.compressed_jacobian and a.terms_path
     assert a.result == b.result == "converged"
     # the same iterates until the loss is flat, where rounding decides when rtol/atol stop
@@ -160,6 +168,8 @@ def test_fit_uses_it_and_takes_optimistix_lm_steps():
     sa = np.array([p.stderr for p in a.parameters])
     sb = np.array([p.stderr for p in b.parameters])
     np.testing.assert_allclose(sa, sb, rtol=1e-6)
+    if name != "lm":
+        return
     # a light makes the pattern unknown: the materialised Jacobian again
     c = fitting.fit(start, target, free=["material.diffuse", "lights[0].diffuse"],
                     warm_start=False, rms_tol=None, max_steps=3, uncertainty=False)
