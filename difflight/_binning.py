@@ -257,7 +257,13 @@ def bin_faces(scene, fs, m, plan: RasterPlan):
     tile = (ty0[f] + local // nxf) * ntx + (tx0[f] + local % nxf)
     n_tiles = ntx * nty
     key = jnp.where(p < total, tile, n_tiles).astype(jnp.int32)
-    _, f_sorted = jax.lax.sort((key, f), num_keys=1, is_stable=True)
+    n_faces = n.shape[0]
+    if (n_tiles + 1) * n_faces < 2 ** 31:
+        # one int32 key (tile, face): the same order as the stable sort by tile (faces of a
+        # tile stay in draw order), and XLA:CPU sorts a single int32 array ~4x faster
+        f_sorted = jax.lax.sort(key * n_faces + f) % n_faces
+    else:
+        _, f_sorted = jax.lax.sort((key, f), num_keys=1, is_stable=True)
     count = jnp.zeros(n_tiles + 1, jnp.int32).at[key].add(1)[:n_tiles]
     lo = jnp.cumsum(count) - count
     M = plan.faces_per_tile

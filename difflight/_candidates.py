@@ -66,7 +66,8 @@ def edge_table(fs):
     return tuple(cols)  # 20 arrays of shape (F,)
 
 
-PACKED_TABLE = False  # measured in benchmarks/bench_layout.py: separate arrays are faster
+PACKED_TABLE = True  # one row gather of the (F, 20) table per phase (bench_layout.py measured
+# the per-round separate columns faster when the keys were computed round by round)
 
 
 def n_candidates(settings) -> int:
@@ -123,51 +124,65 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
     packed = jnp.stack(table, axis=-1) if PACKED_TABLE else None
 
     def fetch(ids):
+        """The table's columns at faces `ids` (any shape), each with a trailing pixel axis."""
         i = jnp.maximum(ids, 0)
         if PACKED_TABLE:
             g = packed[i]
-            return [g[:, k] for k in range(len(table))]
-        return [col[i] for col in table]
+            return [g[..., k][..., None] for k in range(len(table))]
+        return [col[i][..., None] for col in table]
 
     if soft:
         tiny = float(jnp.finfo(dtype).tiny)
         inv_sig = 1.0 / (jnp.maximum(jnp.asarray(r.sigma, dtype), tiny) * (S * S))
         inv_gam = 1.0 / jnp.maximum(jnp.asarray(r.gamma, dtype), tiny)
 
+    def soft_keys(ids, m, X, Y):
+        """Packed selection keys of faces `ids` (R, n) (rounds `m` (R,)) on the pixels X, Y
+        (n, T*T) of their tiles: (R, n, T*T) int32, `_NONE` where a face does not qualify."""
+        d = fetch(ids)
+        inside = (ids >= 0)[..., None] & (d[19] > 0)
+        es = []
+        sd = None
+        for i in range(3):
+            a, b, c, _, il = (d[5 * i + k] for k in range(5))
+            e = a * X + b * Y + c
+            es.append(e)
+            di = e * il
+            sd = di if sd is None else jnp.minimum(sd, di)
+        z0, z1, z2 = d[16], d[17], d[18]
+        lc = [jnp.maximum(e, 0.0) for e in es]
+        tot = lc[0] + lc[1] + lc[2]
+        good = tot > 0
+        z = jnp.where(good, (lc[0] * z0 + lc[1] * z1 + lc[2] * z2)
+                      / jnp.where(good, tot, 1.0), (z0 + z1 + z2) / 3.0)
+        inside = inside & (sd >= -margin) & (z >= 0) & (z < 1)
+        key = jnp.minimum(sd * jnp.abs(sd) * inv_sig, 0.0) + (1.0 - z) * inv_gam
+        return jnp.where(inside, (_sortable(key) & ~low) | (low - m[:, None, None]), _NONE)
+
+    def insert(carry, x):
+        """The K largest keys, sorted: `new_0 = max(x, k_0)`, `new_j = max(min(x, k_{j-1}),
+        k_j)` (elementwise)."""
+        new = [jnp.maximum(x, carry[0])]
+        for j in range(1, K):
+            new.append(jnp.maximum(jnp.minimum(x, carry[j - 1]), carry[j]))
+        return tuple(new), None
+
     def make_step(X, Y):
         def step(carry, xs):
             ids, m = xs
-            d = fetch(ids)
+            d = [c[:, 0] for c in fetch(ids)]
             inside = ((ids >= 0) & (d[19] > 0))[:, None]
             es = []
-            sd = None
             for i in range(3):
                 a, b, c, tl, il = (d[5 * i + k][:, None] for k in range(5))
                 e = a * X + b * Y + c
                 es.append(e)
-                if soft:
-                    di = e * il
-                    sd = di if sd is None else jnp.minimum(sd, di)
-                else:
-                    inside = inside & ((e > 0) | ((e == 0) & (tl > 0)))
+                inside = inside & ((e > 0) | ((e == 0) & (tl > 0)))
             z0, z1, z2 = d[16][:, None], d[17][:, None], d[18][:, None]
-            if not soft:
-                z = (es[0] * z0 + es[1] * z1 + es[2] * z2) * d[15][:, None]
-                zbest, fbest = carry
-                take = inside & (z >= 0) & (z < zbest)
-                return (jnp.where(take, z, zbest), jnp.where(take, ids[:, None], fbest)), None
-            lc = [jnp.maximum(e, 0.0) for e in es]
-            tot = lc[0] + lc[1] + lc[2]
-            good = tot > 0
-            z = jnp.where(good, (lc[0] * z0 + lc[1] * z1 + lc[2] * z2)
-                          / jnp.where(good, tot, 1.0), (z0 + z1 + z2) / 3.0)
-            inside = inside & (sd >= -margin) & (z >= 0) & (z < 1)
-            key = jnp.minimum(sd * jnp.abs(sd) * inv_sig, 0.0) + (1.0 - z) * inv_gam
-            x = jnp.where(inside, (_sortable(key) & ~low) | (low - m), _NONE)
-            new = [jnp.maximum(x, carry[0])]
-            for j in range(1, K):
-                new.append(jnp.maximum(jnp.minimum(x, carry[j - 1]), carry[j]))
-            return tuple(new), None
+            z = (es[0] * z0 + es[1] * z1 + es[2] * z2) * d[15][:, None]
+            zbest, fbest = carry
+            take = inside & (z >= 0) & (z < zbest)
+            return (jnp.where(take, z, zbest), jnp.where(take, ids[:, None], fbest)), None
         return step
 
     shape = X_all.shape
@@ -177,8 +192,14 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
         state = (jnp.ones(shape, dtype), jnp.full(shape, -1, jnp.int32))
     for lo, hi, n in plan_.phases:
         sub = jax.tree_util.tree_map(lambda a, n=n: a[:n], state)
-        xs = (tf[:n, lo:hi].T, jnp.arange(lo, hi, dtype=jnp.int32))
-        sub, _ = jax.lax.scan(make_step(X_all[:n], Y_all[:n]), sub, xs)
+        ids, rounds = tf[:n, lo:hi].T, jnp.arange(lo, hi, dtype=jnp.int32)
+        if soft:
+            # all keys of the phase in one vectorised pass ((rounds, tiles, T*T) int32),
+            # then only the cheap insertion runs round by round
+            x = soft_keys(ids, rounds, X_all[:n][None], Y_all[:n][None])
+            sub, _ = jax.lax.scan(insert, sub, x)
+        else:
+            sub, _ = jax.lax.scan(make_step(X_all[:n], Y_all[:n]), sub, (ids, rounds))
         state = jax.tree_util.tree_map(lambda a, b, n=n: a.at[:n].set(b), state, sub)
     if soft:
         keys = jnp.stack(state, axis=-1)                         # (n_tiles, T*T, K)
@@ -187,7 +208,10 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
         out = jnp.where(keys != _NONE, face, -1)
     else:
         out = state[1][..., None]
-    out = jnp.zeros_like(out).at[order].set(out)       # back to raster order of tiles
+    # back to raster order of tiles (a row gather by the inverse permutation: XLA:CPU runs
+    # the equivalent row scatter element by element)
+    inv = jnp.zeros_like(order).at[order].set(jnp.arange(order.shape[0], dtype=order.dtype))
+    out = out[inv]
     out = out.reshape(nty, ntx, T, T, K).transpose(0, 2, 1, 3, 4)
     out = out.reshape(nty * T, ntx * T, K)
     return out[:HS, :WS]
