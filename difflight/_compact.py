@@ -19,7 +19,7 @@ import numpy as np
 
 from ._params import concrete_value
 
-__all__ = ["capacity", "select", "scatter"]
+__all__ = ["capacity", "select", "scatter", "materialize"]
 
 _CACHE: dict = {}
 _CACHE_SIZE = 128
@@ -65,3 +65,18 @@ def scatter(values, idx, total: int, fill=0.0):
     """Dense (total, ...) array with `values` at `idx` and `fill` elsewhere."""
     out = jnp.full((total,) + values.shape[1:], fill, values.dtype)
     return out.at[idx].set(values, mode="drop", unique_indices=True)
+
+
+def materialize(table):
+    """`table` unchanged, computed once into its own buffer before it is gathered from.
+
+    XLA:CPU fuses a cheap producer (here: a per-face table built from gathers of per-vertex
+    data) into every gather that reads it, recomputing it per gathered element: a double
+    gather per slot, ~4 ns per element against ~0.3 for a row gather of a stored table.
+    A row scatter is never fused with its operand, so writing the rows through one keeps the
+    table in memory (`optimization_barrier` is removed by XLA:CPU before fusion). Identity
+    in value and gradient.
+    """
+    rows = jnp.arange(table.shape[0], dtype=jnp.int32)
+    return jnp.zeros_like(table).at[rows].set(table, indices_are_sorted=True,
+                                              unique_indices=True)

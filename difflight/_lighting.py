@@ -36,7 +36,8 @@ from ._numerics import (
 from ._params import Light, LightModel, Material
 from ._tracing import count_trace
 
-__all__ = ["shade_points", "shade", "select_material", "light_contribution", "light_terms"]
+__all__ = ["shade_points", "shade", "shade_channels", "select_material", "light_contribution",
+           "light_terms"]
 
 Vec3 = tuple[Array, Array, Array]
 
@@ -200,14 +201,15 @@ def _group_contribution(le, group, V, n, E, m, effects) -> Vec3:
     return jax.lax.scan(body, init, stacked)[0]
 
 
-def shade(effects: ShadeEffects, positions: Float[Array, "... 3"], normals: Float[Array, "... 3"],
-          material: Material, lights: Sequence[Light], light_model: LightModel,
-          back_material: Material | None = None,
-          front_facing: ArrayLike | None = None) -> Float[Array, "... 4"]:
-    """The lighting equation under fixed `effects` (pure; call it inside your own `jit`).
+def shade_channels(effects: ShadeEffects, positions: Float[Array, "... 3"],
+                   normals: Float[Array, "... 3"], material: Material, lights: Sequence[Light],
+                   light_model: LightModel, back_material: Material | None = None,
+                   front_facing: ArrayLike | None = None) -> tuple[Array, Array, Array, Array]:
+    """`shade` as its four channels (R, G, B, alpha), separate (...) arrays.
 
-    `normals` are normalised (as with GL_NORMALIZE); a zero normal stays zero. With two-sided
-    lighting, points where `front_facing` is False use `back_material` and `-n`.
+    For many points prefer this and keep the channels apart: XLA:CPU fuses the stack of
+    `shade` into one loop over (..., 4) that recomputes the whole lighting for every channel,
+    element by element (measured 44 ms against 3.5 ms for 262k points, one point light).
     """
     dtype = float_dtype(positions, normals)
     V = _split(jnp.asarray(positions, dtype))
@@ -235,7 +237,20 @@ def shade(effects: ShadeEffects, positions: Float[Array, "... 3"], normals: Floa
                                  *(jnp.shape(c) for c in rgb))
     out = [jnp.broadcast_to(jnp.clip(jnp.asarray(c, dtype), 0.0, 1.0), shape) for c in rgb]
     out.append(jnp.broadcast_to(alpha, shape))
-    return jnp.stack(out, axis=-1)
+    return tuple(out)
+
+
+def shade(effects: ShadeEffects, positions: Float[Array, "... 3"], normals: Float[Array, "... 3"],
+          material: Material, lights: Sequence[Light], light_model: LightModel,
+          back_material: Material | None = None,
+          front_facing: ArrayLike | None = None) -> Float[Array, "... 4"]:
+    """The lighting equation under fixed `effects` (pure; call it inside your own `jit`).
+
+    `normals` are normalised (as with GL_NORMALIZE); a zero normal stays zero. With two-sided
+    lighting, points where `front_facing` is False use `back_material` and `-n`.
+    """
+    return jnp.stack(shade_channels(effects, positions, normals, material, lights, light_model,
+                                    back_material, front_facing), axis=-1)
 
 
 @eqx.filter_jit

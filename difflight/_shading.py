@@ -29,8 +29,9 @@ from jaxtyping import Array, Float
 
 from ._camera import normal_matrix, transform_lights
 from ._effects import ShadeEffects
-from ._lighting import shade
+from ._lighting import shade, shade_channels
 from ._normals import face_normals, vertex_normals
+from ._compact import materialize
 from ._raster import Fragments
 from ._terms import apply_material, light_terms_at
 
@@ -75,8 +76,8 @@ def _points(scene, obj, lf, bary):
         return pos, nrm, _lit_sides(obj)
     n_faces = faces.shape[0]
     b = [bary[:, i:i + 1] for i in range(3)]
-    tab = jnp.concatenate([pos[faces].reshape(n_faces, 9), nrm[faces].reshape(n_faces, 9)],
-                          axis=-1)
+    tab = materialize(jnp.concatenate([pos[faces].reshape(n_faces, 9),
+                                       nrm[faces].reshape(n_faces, 9)], axis=-1))
     g = tab[lf]                                                    # (n, 18)
     p = b[0] * g[:, 0:3] + b[1] * g[:, 3:6] + b[2] * g[:, 6:9]
     n = b[0] * g[:, 9:12] + b[1] * g[:, 12:15] + b[2] * g[:, 15:18]
@@ -88,8 +89,20 @@ def _sides(effects, sides):
     return sides if (sides == (None,) or effects.two_side) else sides[:1]
 
 
-def _to_slots(obj, effects, cols, lf, bary, ff) -> Float[Array, "n 4"]:
-    """RGBA per candidate slot from the colours `cols` of the lit copies (see `_points`)."""
+def _channels(col) -> tuple:
+    """(R, G, B, A) of an (n, 4) array, or the tuple of channels unchanged."""
+    if isinstance(col, tuple):
+        return col
+    return tuple(col[:, c] for c in range(4))
+
+
+def _to_slots(obj, effects, cols, lf, bary, ff) -> tuple:
+    """RGBA per candidate slot, as four (n,) channel arrays, from the colours `cols` of the
+    lit copies (see `_points`; Phong: the slots' own channels)."""
+    return _channels(_to_slots_packed(obj, effects, cols, lf, bary, ff))
+
+
+def _to_slots_packed(obj, effects, cols, lf, bary, ff):
     two = effects.two_side
     if obj.shading == "flat":
         g = jnp.concatenate(cols, axis=-1)[lf]                     # (n, 4 or 8)
@@ -100,7 +113,8 @@ def _to_slots(obj, effects, cols, lf, bary, ff) -> Float[Array, "n 4"]:
         faces = obj.mesh.faces
         n_faces = faces.shape[0]
         b = [bary[:, i:i + 1] for i in range(3)]
-        g = jnp.concatenate([c[faces].reshape(n_faces, 12) for c in cols], axis=-1)[lf]
+        g = materialize(jnp.concatenate([c[faces].reshape(n_faces, 12) for c in cols],
+                                        axis=-1))[lf]
         col = b[0] * g[:, 0:4] + b[1] * g[:, 4:8] + b[2] * g[:, 8:12]
         if two:
             back = b[0] * g[:, 12:16] + b[1] * g[:, 16:20] + b[2] * g[:, 20:24]
@@ -113,17 +127,19 @@ def _facing(side, ff, shape):
     return ff if side is None else jnp.full(shape, side)
 
 
-def shade_object(scene, obj, effects: ShadeEffects, lights, lf, bary, ff
-                 ) -> Float[Array, "n 4"]:
-    """RGBA of candidate slots that lie on `obj`: local face `lf` (n,), perspective-correct
-    barycentrics `bary` (n, 3) and facing `ff` (n,) (slots of other objects: arbitrary).
+def shade_object(scene, obj, effects: ShadeEffects, lights, lf, bary, ff) -> tuple:
+    """RGBA of candidate slots that lie on `obj`, as four (n,) channel arrays: local face
+    `lf` (n,), perspective-correct barycentrics `bary` (n, 3) and facing `ff` (n,) (slots of
+    other objects: arbitrary).
 
     Per-face data (colours or corner positions and normals) are packed into one table of
-    shape (F, C) and gathered once per slot (a row gather is the fast one on XLA:CPU).
+    shape (F, C) and gathered once per slot (a row gather is the fast one on XLA:CPU). Phong
+    slots keep their channels apart (`shade_channels`) down to the image.
     """
     p, n, sides = _points(scene, obj, lf, bary)
-    cols = [shade(effects, p, n, obj.material, lights, scene.light_model,
-                  back_material=obj.back_material, front_facing=_facing(s, ff, p.shape[:-1]))
+    fn = shade_channels if obj.shading == "phong" else shade
+    cols = [fn(effects, p, n, obj.material, lights, scene.light_model,
+               back_material=obj.back_material, front_facing=_facing(s, ff, p.shape[:-1]))
             for s in _sides(effects, sides)]
     return _to_slots(obj, effects, cols, lf, bary, ff)
 
@@ -136,8 +152,7 @@ def object_terms(scene, obj, effects: ShadeEffects, lights, lf, bary, ff) -> tup
                  for s in _sides(effects, sides))
 
 
-def shade_object_terms(obj, effects: ShadeEffects, terms: tuple, lf, bary, ff
-                       ) -> Float[Array, "n 4"]:
+def shade_object_terms(obj, effects: ShadeEffects, terms: tuple, lf, bary, ff) -> tuple:
     """`shade_object` from the object's precomputed `object_terms` and its current material."""
     cols = [apply_material(effects, t, obj.material, obj.back_material,
                            front_facing=_facing(s, ff, (_n_points(t),)))
@@ -205,16 +220,17 @@ def scene_terms(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...]) 
                       local_faces=tuple(lfs), bary=bary, front_facing=ff, weight=w)
 
 
-def slot_colours(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
-                 terms: SceneTerms | None = None):
-    """The weighted RGB `w_k c_k` of every processed slot (n, 3), and the slot indices."""
+def _slot_channels(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
+                   terms: SceneTerms | None = None):
+    """The weighted `w_k c_k` of every processed slot as three (n,) channel arrays (R, G,
+    B), and the slot indices."""
     dtype = fragments.bary.dtype
     if terms is None:
         idx, f, ok, bary, ff, w = _slot_data(fragments)
         lights = transform_lights(scene.lights, scene.camera.view, scene.light_space)
     else:
         idx, bary, ff, w = terms.idx, terms.bary, terms.front_facing, terms.weight
-    rgb = jnp.zeros(idx.shape + (3,), dtype)
+    rgb = [jnp.zeros(idx.shape, dtype)] * 3
     for i, (obj, eff) in enumerate(zip(scene.objects, effects, strict=True)):
         if terms is None:
             mask, lf = _object_slots(fragments, f, ok, i)
@@ -222,8 +238,15 @@ def slot_colours(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
         else:
             mask, lf = terms.masks[i], terms.local_faces[i]
             col = shade_object_terms(obj, eff, terms.objects[i], lf, bary, ff)
-        rgb = rgb + jnp.where(mask[:, None], col[:, :3].astype(dtype), 0.0)
-    return w[:, None] * rgb, idx
+        rgb = [a + jnp.where(mask, c.astype(dtype), 0.0) for a, c in zip(rgb, col[:3])]
+    return [w * c for c in rgb], idx
+
+
+def slot_colours(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
+                 terms: SceneTerms | None = None):
+    """The weighted RGB `w_k c_k` of every processed slot (n, 3), and the slot indices."""
+    rgb, idx = _slot_channels(scene, fragments, effects, terms)
+    return jnp.stack(rgb, axis=-1), idx
 
 
 def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
@@ -238,12 +261,16 @@ def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
     dtype = fragments.bary.dtype
     HS, WS, K = fragments.face.shape
     N0 = HS * WS * K
-    contrib, idx = slot_colours(scene, fragments, effects, terms)
+    # each channel summed into its samples on its own: a stack of the (n,) channels would be
+    # fused into one loop that recomputes every slot's lighting once per channel
+    contrib, idx = _slot_channels(scene, fragments, effects, terms)
     if idx.shape[0] == N0:          # dense (traced visibility): slot i is sample i // K
-        out = jnp.sum(contrib.reshape(HS, WS, K, 3), axis=2)
+        out = [jnp.sum(c.reshape(HS, WS, K), axis=2) for c in contrib]
     else:
-        out = jnp.zeros((HS * WS, 3), dtype).at[idx // K].add(contrib, mode="drop")
-        out = out.reshape(HS, WS, 3)
+        pix = idx // K
+        out = [jnp.zeros((HS * WS,), dtype).at[pix].add(c, mode="drop").reshape(HS, WS)
+               for c in contrib]
+    out = jnp.stack(out, axis=-1)
     bg = jnp.asarray(scene.background, dtype)
     out = out + fragments.background[..., None] * bg[:3]
     img = jnp.concatenate([out, fragments.coverage[..., None]], axis=-1)
