@@ -25,13 +25,13 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array
 
 from ._camera import normal_matrix, transform_lights
+from ._compact import materialize
 from ._effects import ShadeEffects
 from ._lighting import shade, shade_channels
 from ._normals import face_normals, vertex_normals
-from ._compact import materialize
 from ._raster import Fragments
 from ._terms import apply_material, light_terms_at
 
@@ -96,13 +96,15 @@ def _channels(col) -> tuple:
     return tuple(col[:, c] for c in range(4))
 
 
-def _to_slots(obj, effects, cols, lf, bary, ff) -> tuple:
+def _to_slots(obj, effects, cols, lf, bary, ff, store: bool = True) -> tuple:
     """RGBA per candidate slot, as four (n,) channel arrays, from the colours `cols` of the
     lit copies (see `_points`; Phong: the slots' own channels)."""
-    return _channels(_to_slots_packed(obj, effects, cols, lf, bary, ff))
+    return _channels(_to_slots_packed(obj, effects, cols, lf, bary, ff, store))
 
 
-def _to_slots_packed(obj, effects, cols, lf, bary, ff):
+def _to_slots_packed(obj, effects, cols, lf, bary, ff, store: bool = True):
+    """`store`: the Gouraud colour table is written to memory before the per-slot gather
+    (`materialize`; it pays when the channels are composited apart, see `composite`)."""
     two = effects.two_side
     if obj.shading == "flat":
         g = jnp.concatenate(cols, axis=-1)[lf]                     # (n, 4 or 8)
@@ -113,8 +115,8 @@ def _to_slots_packed(obj, effects, cols, lf, bary, ff):
         faces = obj.mesh.faces
         n_faces = faces.shape[0]
         b = [bary[:, i:i + 1] for i in range(3)]
-        g = materialize(jnp.concatenate([c[faces].reshape(n_faces, 12) for c in cols],
-                                        axis=-1))[lf]
+        g = jnp.concatenate([c[faces].reshape(n_faces, 12) for c in cols], axis=-1)
+        g = (materialize(g) if store else g)[lf]
         col = b[0] * g[:, 0:4] + b[1] * g[:, 4:8] + b[2] * g[:, 8:12]
         if two:
             back = b[0] * g[:, 12:16] + b[1] * g[:, 16:20] + b[2] * g[:, 20:24]
@@ -127,7 +129,8 @@ def _facing(side, ff, shape):
     return ff if side is None else jnp.full(shape, side)
 
 
-def shade_object(scene, obj, effects: ShadeEffects, lights, lf, bary, ff) -> tuple:
+def shade_object(scene, obj, effects: ShadeEffects, lights, lf, bary, ff,
+                 store: bool = True) -> tuple:
     """RGBA of candidate slots that lie on `obj`, as four (n,) channel arrays: local face
     `lf` (n,), perspective-correct barycentrics `bary` (n, 3) and facing `ff` (n,) (slots of
     other objects: arbitrary).
@@ -141,7 +144,7 @@ def shade_object(scene, obj, effects: ShadeEffects, lights, lf, bary, ff) -> tup
     cols = [fn(effects, p, n, obj.material, lights, scene.light_model,
                back_material=obj.back_material, front_facing=_facing(s, ff, p.shape[:-1]))
             for s in _sides(effects, sides)]
-    return _to_slots(obj, effects, cols, lf, bary, ff)
+    return _to_slots(obj, effects, cols, lf, bary, ff, store)
 
 
 def object_terms(scene, obj, effects: ShadeEffects, lights, lf, bary, ff) -> tuple:
@@ -152,12 +155,13 @@ def object_terms(scene, obj, effects: ShadeEffects, lights, lf, bary, ff) -> tup
                  for s in _sides(effects, sides))
 
 
-def shade_object_terms(obj, effects: ShadeEffects, terms: tuple, lf, bary, ff) -> tuple:
+def shade_object_terms(obj, effects: ShadeEffects, terms: tuple, lf, bary, ff,
+                       store: bool = True) -> tuple:
     """`shade_object` from the object's precomputed `object_terms` and its current material."""
     cols = [apply_material(effects, t, obj.material, obj.back_material,
                            front_facing=_facing(s, ff, (_n_points(t),)))
             for t, s in zip(terms, _sides(effects, _lit_sides(obj)), strict=True)]
-    return _to_slots(obj, effects, cols, lf, bary, ff)
+    return _to_slots(obj, effects, cols, lf, bary, ff, store)
 
 
 def _lit_sides(obj) -> tuple:
@@ -221,9 +225,9 @@ def scene_terms(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...]) 
 
 
 def _slot_channels(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
-                   terms: SceneTerms | None = None):
+                   terms: SceneTerms | None = None, store: bool = True):
     """The weighted `w_k c_k` of every processed slot as three (n,) channel arrays (R, G,
-    B), and the slot indices."""
+    B), and the slot indices (`store`: see `_to_slots_packed`)."""
     dtype = fragments.bary.dtype
     if terms is None:
         idx, f, ok, bary, ff, w = _slot_data(fragments)
@@ -234,10 +238,10 @@ def _slot_channels(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...
     for i, (obj, eff) in enumerate(zip(scene.objects, effects, strict=True)):
         if terms is None:
             mask, lf = _object_slots(fragments, f, ok, i)
-            col = shade_object(scene, obj, eff, lights, lf, bary, ff)
+            col = shade_object(scene, obj, eff, lights, lf, bary, ff, store)
         else:
             mask, lf = terms.masks[i], terms.local_faces[i]
-            col = shade_object_terms(obj, eff, terms.objects[i], lf, bary, ff)
+            col = shade_object_terms(obj, eff, terms.objects[i], lf, bary, ff, store)
         rgb = [a + jnp.where(mask, c.astype(dtype), 0.0) for a, c in zip(rgb, col[:3])]
     return [w * c for c in rgb], idx
 
@@ -245,7 +249,7 @@ def _slot_channels(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...
 def slot_colours(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
                  terms: SceneTerms | None = None):
     """The weighted RGB `w_k c_k` of every processed slot (n, 3), and the slot indices."""
-    rgb, idx = _slot_channels(scene, fragments, effects, terms)
+    rgb, idx = _slot_channels(scene, fragments, effects, terms, store=False)
     return jnp.stack(rgb, axis=-1), idx
 
 
@@ -261,16 +265,27 @@ def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
     dtype = fragments.bary.dtype
     HS, WS, K = fragments.face.shape
     N0 = HS * WS * K
-    # each channel summed into its samples on its own: a stack of the (n,) channels would be
-    # fused into one loop that recomputes every slot's lighting once per channel
-    contrib, idx = _slot_channels(scene, fragments, effects, terms)
-    if idx.shape[0] == N0:          # dense (traced visibility): slot i is sample i // K
-        out = [jnp.sum(c.reshape(HS, WS, K), axis=2) for c in contrib]
+    if any(o.shading == "phong" for o in scene.objects):
+        # each channel summed into its samples on its own: a stack of the (n,) channels of
+        # lit slots would be fused into one loop that recomputes every slot's lighting once
+        # per channel
+        contrib, idx = _slot_channels(scene, fragments, effects, terms)
+        if idx.shape[0] == N0:          # dense (traced visibility): slot i is sample i // K
+            out = [jnp.sum(c.reshape(HS, WS, K), axis=2) for c in contrib]
+        else:
+            pix = idx // K
+            out = [jnp.zeros((HS * WS,), dtype).at[pix].add(c, mode="drop").reshape(HS, WS)
+                   for c in contrib]
+        out = jnp.stack(out, axis=-1)
     else:
-        pix = idx // K
-        out = [jnp.zeros((HS * WS,), dtype).at[pix].add(c, mode="drop").reshape(HS, WS)
-               for c in contrib]
-    out = jnp.stack(out, axis=-1)
+        # flat and Gouraud slots only interpolate stored colours: one scatter of (n, 3) rows
+        # is faster than three (measured: Gouraud re-shade forward 2x)
+        contrib, idx = slot_colours(scene, fragments, effects, terms)
+        if idx.shape[0] == N0:
+            out = jnp.sum(contrib.reshape(HS, WS, K, 3), axis=2)
+        else:
+            out = jnp.zeros((HS * WS, 3), dtype).at[idx // K].add(contrib, mode="drop")
+            out = out.reshape(HS, WS, 3)
     bg = jnp.asarray(scene.background, dtype)
     out = out + fragments.background[..., None] * bg[:3]
     img = jnp.concatenate([out, fragments.coverage[..., None]], axis=-1)

@@ -325,9 +325,12 @@ def _dead_mask(live, shape) -> np.ndarray:
 
 
 def default_tolerances(scene, rtol, atol) -> tuple[float, float]:
-    """`rtol`, `atol` with None replaced by the scene's dtype default: 1e-8 in float64, 1e-6 in
-    float32 (the solver's steps cannot be smaller than the dtype's resolution)."""
-    tol = 1e-6 if np.dtype(F.dtype_of(scene)).itemsize <= 4 else 1e-8
+    """`rtol`, `atol` with None replaced by the scene's dtype default: 1e-8 in float64, 1e-5 in
+    float32. The solver's steps cannot be smaller than the dtype's resolution, and a
+    highlight multiplies it: `x^s` moves by about `s` ulps per ulp of `x` (measured: a float32
+    torus fit at shininess 35 jitters by one-ulp steps that move highlight residuals by
+    1.3e-6, so with 1e-6 it could only end at max_steps)."""
+    tol = 1e-5 if np.dtype(F.dtype_of(scene)).itemsize <= 4 else 1e-8
     return (tol if rtol is None else rtol), (tol if atol is None else atol)
 
 
@@ -349,7 +352,8 @@ def model_residual(st: Structure, data: dict, values: list, live: bool = True):
     """The weighted residual vector for the scene-unit values of the free components.
 
     When only materials are free (the terms path), rows are only the live pixels' (padding
-    rows are 0) unless `live` is False; the other rows are constant (see `dead_rss`)."""
+    rows are 0), channel-major per target ((C, P) flattened), unless `live` is False (then
+    (H, W, C) per target); the other rows are constant (see `dead_rss`)."""
     out = []
     main = None
     for t in range(len(st.effects)):
@@ -374,7 +378,9 @@ def model_residual(st: Structure, data: dict, values: list, live: bool = True):
         n_ch = len(st.channels[t])  # (0, 1, 2) or (0, 1, 2, 3): a slice, not a gather
         if live and "live_rows" in data:      # the live rows of target and weight, gathered once
             tgt_rows, w_rows = data["live_rows"][t]
-            r = (img[..., :n_ch] - tgt_rows) * w_rows
+            # channel-major (C, P): each channel's rows contiguous (`_sparse_jac`)
+            out.append(((img[..., :n_ch] - tgt_rows) * w_rows).T.reshape(-1))
+            continue
         else:
             tgt = data["targets"][t]
             w = jnp.broadcast_to(data["weights"][t], tgt.shape)
@@ -411,9 +417,11 @@ def residual_of_z(st: Structure, data: dict, z):
 
 
 def saturated_mask(st: Structure, data: dict):
+    """Residual entries (in `model_residual`'s order) whose target is saturated."""
     out = []
     for t in range(len(st.effects)):
-        out.append(_rows(data, t, data["targets"][t] >= 1.0 - 1e-6, True).reshape(-1))
+        sat = _rows(data, t, data["targets"][t] >= 1.0 - 1e-6, True)
+        out.append((sat.T if "live_rows" in data else sat).reshape(-1))
     return jnp.concatenate(out)
 
 
@@ -622,8 +630,9 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
       listing the valid ones.
     - `solver`: "lm" (default), "gn", "dogleg", "bfgs", "adam" (`learning_rate`), or an
       optimistix solver. `rtol`, `atol`, `max_steps` as optimistix's; never throws. The
-      tolerances default to 1e-8 in float64 and 1e-6 in float32 (about 8 float32 steps: a
-      float32 fit cannot move by less than one, so with 1e-8 it can end at max_steps).
+      tolerances default to 1e-8 in float64 and 1e-5 in float32 (a float32 fit cannot move
+      by less than a step of the dtype, which a highlight amplifies; tighter, it can end at
+      max_steps, see `default_tolerances`).
     - `masks`: per target (H, W), zero/False pixels ignored. `weights`: per target a number,
       (H, W) or (H, W, C), multiplying the residual (1/sigma per pixel; the loss gets w^2).
     - `views`: per target a `Scene` or a function `scene -> Scene` (see the module docs).

@@ -88,7 +88,7 @@ def channel_pattern(params: Sequence[FreeParam]) -> ChannelPattern | None:
 def sparse_normal_equations(residual: Callable, pattern: ChannelPattern,
                             blocks: Sequence[tuple[int, tuple[int, ...]]]) -> Callable:
     """`(z, args) -> (r, J^T r, J^T J)` of `residual(z, args)`, whose rows are, per target,
-    `P` pixels x its channels (row-major), `blocks` = ((P, channels), ...) in order."""
+    its channels x `P` pixels (channel-major), `blocks` = ((P, channels), ...) in order."""
     n = len(pattern.group)
 
     G = pattern.n_groups
@@ -103,17 +103,16 @@ def sparse_normal_equations(residual: Callable, pattern: ChannelPattern,
         off = 0
         for P, chans in blocks:
             size, nc = P * len(chans), len(chans)
-            Xt = X[off:off + size].reshape(P, nc * (G + 1))
-            # all sums over pixels of products of two columns, every channel pair (only the
-            # diagonal blocks are used): one tall dot, cheaper on XLA:CPU than per-channel
-            # dots or gathered pairs
-            gram = (Xt.T @ Xt).reshape(nc, G + 1, nc, G + 1)
+            Xt = X[off:off + size].reshape(nc, P, G + 1)
+            # per channel the sums over pixels of all products of two columns: one batched
+            # dot (channel-major rows make each channel's block contiguous)
+            gram = jnp.einsum("cpa,cpb->cab", Xt, Xt)
             for ci, ch in enumerate(chans):
                 cols = np.asarray([j for j in range(n) if ch in pattern.channels[j]], int)
                 if cols.size == 0:
                     continue
                 grp = np.asarray([pattern.group[j] for j in cols], int)
-                block = gram[ci, :, ci, :]
+                block = gram[ci]
                 H = H.at[np.ix_(cols, cols)].add(block[np.ix_(grp, grp)])
                 g = g.at[cols].add(block[grp, G])
             off += size

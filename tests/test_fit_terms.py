@@ -105,8 +105,8 @@ def test_default_tolerances_follow_the_dtype():
     from fitting._fit import default_tolerances
     s64 = sphere_scene(PLASTIC, n=8)
     assert default_tolerances(s64, None, None) == (1e-8, 1e-8)
-    assert default_tolerances(_float32(s64), None, None) == (1e-6, 1e-6)
-    assert default_tolerances(_float32(s64), 1e-3, None) == (1e-3, 1e-6)
+    assert default_tolerances(_float32(s64), None, None) == (1e-5, 1e-5)
+    assert default_tolerances(_float32(s64), 1e-3, None) == (1e-3, 1e-5)
 
 
 def test_a_float32_fit_of_a_noisy_target_converges():
