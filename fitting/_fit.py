@@ -18,10 +18,12 @@ spots, half vectors) are computed once per fit, in `prepare` with the visibility
 the warm start and the solve; each residual runs only
 `difflight.shade_live`: the materials applied to the terms, gathered into the pixels some
 fragment covers. The residual then has only those rows (background pixels cannot change;
-their constant sum of squares is added to the reported loss, RMS and history). Measured on
-torus-256 (benchmarks/bench_fit.py, 10 material numbers, float64, idle 2-core CPU): LM to 1e-4
-0.69 -> 0.15 s (6 steps of ~25 ms: the 98,304 x 10 Jacobian and its normal equations), Adam
-~5 -> ~2.3 ms per step.
+their constant sum of squares is added to the reported loss, RMS and history). There "lm",
+"gn" and "dogleg" run on normal equations from a compressed Jacobian (`_sparse_jac`,
+`_normal_lm`: colour channels do not mix, 4 forward-mode products for 10 columns). Measured on
+torus-256 (benchmarks/bench_fit.py, 10 material numbers, float64, 2-core CPU): LM to 1e-4
+0.69 -> 0.15 s (terms path; steps of ~25 ms: the materialised 98,304 x 10 Jacobian) -> 0.033 s
+(compressed normal equations; steps of ~5 ms), Adam ~5 -> ~2 ms per step.
 
 **Views.** Each target has a scene: `views[t]` is a `Scene` (the free values are written into
 it at the same paths, everything else is its own: camera, lights, size) or a function
