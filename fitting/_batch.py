@@ -40,9 +40,9 @@ from ._fit import (
     _targets_list,
     build_result,
     default_tolerances,
-    lm_for,
     prepare,
     solve_core,
+    solver_for,
     warm_core,
 )
 from ._normal_lm import NormalLevenbergMarquardt
@@ -202,7 +202,7 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
                                 spot_softness=spot_softness,
                                 reuse=problems[0] if shared_scene and b else None))
     st = problems[0].structure
-    opt = lm_for(solver, opt, problems[0], rtol, atol)
+    opt = solver_for(solver, opt, problems[0], rtol, atol)
     for b, p in enumerate(problems[1:], 1):
         if p.structure != st:
             raise ValueError(f"fit_batch: item {b} has another structure than item 0 (free "

@@ -381,8 +381,7 @@ def model_residual(st: Structure, data: dict, values: list, live: bool = True):
         if live and "live_rows" in data:      # the live rows of target and weight, gathered once
             tgt_rows, w_rows = data["live_rows"][t]
             # channel-major (C, P): each channel's rows contiguous (`_sparse_jac`)
-            out.append(((img[..., :n_ch] - tgt_rows) * w_rows).T.reshape(-1))
-            continue
+            r = ((img[..., :n_ch] - tgt_rows) * w_rows).T
         else:
             tgt = data["targets"][t]
             w = jnp.broadcast_to(data["weights"][t], tgt.shape)
@@ -480,7 +479,7 @@ def _normal_equations(st: Structure, data: dict):
     return normal
 
 
-def lm_for(solver, opt, problem: Problem, rtol: float, atol: float):
+def solver_for(solver, opt, problem: Problem, rtol: float, atol: float):
     """`opt`, or for the names "lm", "gn", "dogleg" on a problem with sparse normal equations
     (the terms path) the same solver on them (`fitting._normal_lm`)."""
     if (isinstance(solver, str) and solver.lower() in ("lm", "gn", "dogleg")
@@ -661,7 +660,7 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
     problem = prepare(scene, targets, free, views=views, masks=masks, weights=weights,
                       backend=backend, spot_softness=spot_softness)
     st = problem.structure
-    opt = lm_for(solver, opt, problem, rtol, atol)
+    opt = solver_for(solver, opt, problem, rtol, atol)
     compile_time = warm_time = 0.0
     z0 = problem.z0
     if warm_start:

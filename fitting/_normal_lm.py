@@ -39,8 +39,8 @@ _Info = optx.FunctionInfo.EvalGradHessian
 
 
 def dense_normal_equations(fn: Callable, y: Array, args: PyTree):
-    """`(r, J^T r, J^T J, aux)` of a least-squares `fn(y, args) -> (r, aux)` with `J` from
-    `jax.jacfwd` (y a flat vector, r a vector)."""
+    """`(r, J^T r, J^T J, aux)` of a least-squares `fn(y, args) -> (r, aux)` with `J`
+    materialised by one forward-mode product per coordinate (y a flat vector, r a vector)."""
     r, lin, aux = jax.linearize(lambda z: fn(z, args), y, has_aux=True)
     J = jax.vmap(lin, out_axes=1)(jnp.eye(y.shape[0], dtype=y.dtype))
     return r, J.T @ r, J.T @ J, aux

@@ -90,7 +90,6 @@ def sparse_normal_equations(residual: Callable, pattern: ChannelPattern,
     """`(z, args) -> (r, J^T r, J^T J)` of `residual(z, args)`, whose rows are, per target,
     its channels x `P` pixels (channel-major), `blocks` = ((P, channels), ...) in order."""
     n = len(pattern.group)
-
     G = pattern.n_groups
 
     def normal(z, args):
