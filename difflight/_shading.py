@@ -265,27 +265,25 @@ def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
     dtype = fragments.bary.dtype
     HS, WS, K = fragments.face.shape
     N0 = HS * WS * K
+
+    def to_samples(c, idx):
+        """Values (n, ...) of the slots `idx` summed into their samples: (HS, WS, ...)."""
+        if idx.shape[0] == N0:          # dense (traced visibility): slot i is sample i // K
+            return jnp.sum(c.reshape((HS, WS, K) + c.shape[1:]), axis=2)
+        out = jnp.zeros((HS * WS,) + c.shape[1:], dtype).at[idx // K].add(c, mode="drop")
+        return out.reshape((HS, WS) + c.shape[1:])
+
     if any(o.shading == "phong" for o in scene.objects):
         # each channel summed into its samples on its own: a stack of the (n,) channels of
         # lit slots would be fused into one loop that recomputes every slot's lighting once
         # per channel
         contrib, idx = _slot_channels(scene, fragments, effects, terms)
-        if idx.shape[0] == N0:          # dense (traced visibility): slot i is sample i // K
-            out = [jnp.sum(c.reshape(HS, WS, K), axis=2) for c in contrib]
-        else:
-            pix = idx // K
-            out = [jnp.zeros((HS * WS,), dtype).at[pix].add(c, mode="drop").reshape(HS, WS)
-                   for c in contrib]
-        out = jnp.stack(out, axis=-1)
+        out = jnp.stack([to_samples(c, idx) for c in contrib], axis=-1)
     else:
         # flat and Gouraud slots only interpolate stored colours: one scatter of (n, 3) rows
         # is faster than three (measured: Gouraud re-shade forward 2x)
         contrib, idx = slot_colours(scene, fragments, effects, terms)
-        if idx.shape[0] == N0:
-            out = jnp.sum(contrib.reshape(HS, WS, K, 3), axis=2)
-        else:
-            out = jnp.zeros((HS * WS, 3), dtype).at[idx // K].add(contrib, mode="drop")
-            out = out.reshape(HS, WS, 3)
+        out = to_samples(contrib, idx)
     bg = jnp.asarray(scene.background, dtype)
     out = out + fragments.background[..., None] * bg[:3]
     img = jnp.concatenate([out, fragments.coverage[..., None]], axis=-1)

@@ -255,7 +255,7 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
     paths = tuple(p.path for p in params)
     fast = all(p.shading for p in params)
     terms = (fast and backend.lighting_terms is not None and backend.shade_terms is not None
-             and all(_is_material(p) for p in params))
+             and all(p.in_material for p in params))
     view_fns, view_scenes, frags, effects, tgts, wts, chans = [], [], [], [], [], [], []
     term_list = []
     m = 0
@@ -336,19 +336,7 @@ def default_tolerances(scene, rtol, atol) -> tuple[float, float]:
     return (tol if rtol is None else rtol), (tol if atol is None else atol)
 
 
-def _is_material(p: F.FreeParam) -> bool:
-    return len(p.keys) >= 4 and p.keys[0] == "objects" and p.keys[2] in ("material",
-                                                                         "back_material")
-
-
 # --- the compiled residual and program -----------------------------------------------------------
-
-def _rows(data: dict, t: int, a, live: bool):
-    """An (H, W, C) array as residual rows: every pixel, or only the live ones (`LivePixels`)."""
-    if live and "live" in data:
-        return a.reshape(-1, a.shape[-1])[data["live"][t].pixels]
-    return a
-
 
 def model_residual(st: Structure, data: dict, values: list, live: bool = True):
     """The weighted residual vector for the scene-unit values of the free components.
@@ -382,12 +370,8 @@ def model_residual(st: Structure, data: dict, values: list, live: bool = True):
             tgt_rows, w_rows = data["live_rows"][t]
             # channel-major (C, P): each channel's rows contiguous (`_sparse_jac`)
             r = ((img[..., :n_ch] - tgt_rows) * w_rows).T
-        else:
-            tgt = data["targets"][t]
-            w = jnp.broadcast_to(data["weights"][t], tgt.shape)
-            if img.ndim == 3:
-                img = _rows(data, t, img, live)
-            r = (img[..., :n_ch] - _rows(data, t, tgt, live)) * _rows(data, t, w, live)
+        else:                                 # whole (H, W, C) images
+            r = (img[..., :n_ch] - data["targets"][t]) * data["weights"][t]
         out.append(r.reshape(-1))
     return jnp.concatenate(out)
 
@@ -421,8 +405,11 @@ def saturated_mask(st: Structure, data: dict):
     """Residual entries (in `model_residual`'s order) whose target is saturated."""
     out = []
     for t in range(len(st.effects)):
-        sat = _rows(data, t, data["targets"][t] >= 1.0 - 1e-6, True)
-        out.append((sat.T if "live_rows" in data else sat).reshape(-1))
+        if "live_rows" in data:
+            sat = (data["live_rows"][t][0] >= 1.0 - 1e-6).T
+        else:
+            sat = data["targets"][t] >= 1.0 - 1e-6
+        out.append(sat.reshape(-1))
     return jnp.concatenate(out)
 
 

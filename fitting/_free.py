@@ -133,6 +133,12 @@ class FreeParam:
         return "unbounded"
 
     @property
+    def in_material(self) -> bool:
+        """A field of an object's material or back material (`objects[i].material.X`)."""
+        return (len(self.keys) >= 4 and self.keys[0] == "objects"
+                and self.keys[2] in ("material", "back_material"))
+
+    @property
     def material_colour(self) -> bool:
         return (len(self.keys) >= 2 and self.keys[-2] in ("material", "back_material")
                 and self.keys[-1] in _MATERIAL_COLOURS)

@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 import optimistix as optx
-from jaxtyping import Array, Bool, Int, PyTree
+from jaxtyping import Array, Bool, PyTree
 
 __all__ = ["NormalLevenbergMarquardt", "dense_normal_equations", "normal_gauss_newton",
            "normal_dogleg"]
@@ -63,8 +63,6 @@ class _State(eqx.Module):
     descent_state: Any
     terminate: Bool[Array, ""]
     result: optx.RESULTS
-    num_steps: Int[Array, ""]
-    num_accepted_steps: Int[Array, ""]
 
 
 class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
@@ -93,8 +91,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
                       aux=jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
                                                  aux_struct),
                       descent_state=self.descent.init(y, info_struct),
-                      terminate=jnp.array(False), result=optx.RESULTS.successful,
-                      num_steps=jnp.array(0), num_accepted_steps=jnp.array(0))
+                      terminate=jnp.array(False), result=optx.RESULTS.successful)
 
     def step(self, fn, y, args, options, state: _State, tags):
         info_eval, r_eval, aux_eval = self._normal(fn, state.y_eval, args, options)
@@ -119,9 +116,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
                                           state.aux)
         new = _State(first_step=jnp.array(False), y_eval=y + y_descent,
                      search_state=search_state, f_info=info, residual=r, aux=aux,
-                     descent_state=descent_state, terminate=terminate, result=result,
-                     num_steps=state.num_steps + 1,
-                     num_accepted_steps=state.num_accepted_steps + jnp.where(accept, 1, 0))
+                     descent_state=descent_state, terminate=terminate, result=result)
         return y, new, prev_aux
 
     def terminate(self, fn, y, args, options, state: _State, tags):

@@ -30,7 +30,6 @@ from ._free import FreeParam
 
 __all__ = ["ChannelPattern", "channel_pattern", "sparse_normal_equations"]
 
-_COLOURS = ("ambient", "diffuse", "specular", "emission")
 _ALL = frozenset(range(4))
 
 
@@ -53,19 +52,14 @@ class ChannelPattern:
         return jnp.asarray(s, dtype)
 
 
-def _is_material(p: FreeParam) -> bool:
-    return len(p.keys) >= 4 and p.keys[0] == "objects" and p.keys[2] in ("material",
-                                                                         "back_material")
-
-
 def channel_pattern(params: Sequence[FreeParam]) -> ChannelPattern | None:
     """The `ChannelPattern` of material parameters (colours and shininess), None otherwise."""
     chans: list[frozenset] = []
     for p in params:
-        if not _is_material(p):
+        if not p.in_material:
             return None
         field = p.keys[-1]
-        if field in _COLOURS and p.kind == "interval" and p.n_local == p.n_comp:
+        if p.material_colour and p.kind == "interval" and p.n_local == p.n_comp:
             chans += [frozenset({"rgba".index(lab)}) for lab in p.labels]
         elif field == "shininess" and p.n_local == 1:
             chans.append(_ALL)
