@@ -7,7 +7,8 @@ specular RGB, shininess). Error = the largest relative error of the 10.
 
 For each solver: compile time (apart); the error after every step against the wall time of
 that step (host clock read by the progress hook: the curves in the JSON); the solve time of
-clean runs (no progress hook, which syncs the host every step; best of `--repeats`); and the
+clean runs (no progress hook, which syncs the host every step; the fastest of `--repeats`
+rounds, each running every solver in turn, so that all see the same load); and the
 time to reach 1e-3 and 1e-4, estimated without the hook as the clean warm start plus the
 clean loop time pro rata of the steps needed (all steps cost the same). Adam runs with three
 learning rates and the best is compared with LM. Writes benchmarks/results/fit.json and
@@ -76,41 +77,53 @@ def time_to(err, elapsed, level):
     return float(elapsed[hit[0]]), int(hit[0] + 1)
 
 
-def run(label, scene, target, repeats, **kw):
-    """One solver: a run with the progress hook (curve), then clean runs (solve time)."""
+def curve(label, scene, target, **kw):
+    """One solver's run with the progress hook: its error against wall time per step."""
     times = []
     first = fitting.fit(scene, target, progress=lambda step, loss, e: times.append(e), **kw)
     elapsed = np.asarray(times)
     # the warm start runs before the first step: its time is in `first.warm_start_time`
     elapsed = elapsed + first.warm_start_time
     err = errors(first.param_history)
-    clean, clean_ws = [], []
-    for _ in range(repeats):
-        r = fitting.fit(scene, target, **kw)
-        clean.append(r.solve_time)
-        clean_ws.append(r.warm_start_time)
-    best = int(np.argmin(clean))
     t3, s3 = time_to(err, elapsed, 1e-3)
     t4, s4 = time_to(err, elapsed, 1e-4)
-    row = dict(label=label, solver=kw.get("solver", "lm"), warm_start=kw.get("warm_start"),
-               learning_rate=kw.get("learning_rate"), compile_s=first.compile_time,
-               steps=first.steps, result=first.result, final_error=float(err[-1]),
-               solve_s_clean=float(min(clean)), solve_s_with_progress=first.solve_time,
-               warm_start_s=first.warm_start_time, **{
-                   "time_to_1e-3_s": t3, "steps_to_1e-3": s3,
+    return dict(label=label, solver=kw.get("solver", "lm"), warm_start=kw.get("warm_start"),
+                learning_rate=kw.get("learning_rate"), compile_s=first.compile_time,
+                steps=first.steps, result=first.result, final_error=float(err[-1]),
+                solve_s_with_progress=first.solve_time, warm_start_s=first.warm_start_time,
+                **{"time_to_1e-3_s": t3, "steps_to_1e-3": s3,
                    "time_to_1e-4_s": t4, "steps_to_1e-4": s4},
-               curve=dict(elapsed_s=elapsed.tolist(), error=err.tolist(),
-                          loss=np.asarray(first.history).tolist()))
-    # A clean estimate of the time to accuracy (no progress hook, which syncs the host every
-    # step): the clean warm start, then the clean loop time pro rata of the steps.
-    ws, loop = clean_ws[best], clean[best] - clean_ws[best]
-    for lvl, s in (("1e-3", s3), ("1e-4", s4)):
+                curve=dict(elapsed_s=elapsed.tolist(), error=err.tolist(),
+                           loss=np.asarray(first.history).tolist()))
+
+
+def clean_times(configs, scene, target, rounds):
+    """The fastest of `rounds` clean runs (no progress hook, which syncs the host every step)
+    of every configuration, run in turn round by round: the solvers compared see the same
+    stretches of a shared machine's load."""
+    best = [(np.inf, 0.0)] * len(configs)
+    for _ in range(rounds):
+        for i, (_, kw) in enumerate(configs):
+            r = fitting.fit(scene, target, **kw)
+            if r.solve_time < best[i][0]:
+                best[i] = (r.solve_time, r.warm_start_time)
+    return best
+
+
+def finish(row, solve_s, warm_s):
+    """A clean estimate of the time to accuracy: the clean warm start, then the clean loop
+    time pro rata of the steps (all steps cost the same)."""
+    row["solve_s_clean"] = float(solve_s)
+    loop = solve_s - warm_s
+    for lvl in ("1e-3", "1e-4"):
+        s = row[f"steps_to_{lvl}"]
         row[f"time_to_{lvl}_clean_s"] = (None if s is None else
-                                         float(ws + loop * s / max(first.steps, 1)))
-    print(f"  {label}: compile {first.compile_time:.2f} s, {first.steps} steps, "
-          f"{first.result}, error {err[-1]:.2e}, solve {min(clean):.3f} s, "
+                                         float(warm_s + loop * s / max(row["steps"], 1)))
+    print(f"  {row['label']}: compile {row['compile_s']:.2f} s, {row['steps']} steps, "
+          f"{row['result']}, error {row['final_error']:.2e}, solve {solve_s:.3f} s, "
           f"to 1e-3: {_fmt(row['time_to_1e-3_clean_s'], 4)} s, "
-          f"to 1e-4: {_fmt(row['time_to_1e-4_clean_s'], 4)} s ({s4} steps)", flush=True)
+          f"to 1e-4: {_fmt(row['time_to_1e-4_clean_s'], 4)} s ({row['steps_to_1e-4']} steps)",
+          flush=True)
     return row
 
 
@@ -155,7 +168,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dtype", default="float64", choices=("float64", "float32"))
     ap.add_argument("--adam-steps", type=int, default=3000)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5,
+                    help="rounds of clean runs of every solver (the fastest counts)")
     ap.add_argument("--quick", action="store_true", help="small image, few steps (smoke run)")
     ap.add_argument("--solvers", default="lm,gn,dogleg,bfgs,adam")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results",
@@ -173,24 +187,26 @@ def main(argv=None):
     # Standard errors are computed after the loop (one Jacobian and QR): left out of the
     # solver comparison, measured on their own below.
     common = dict(rtol=1e-10, atol=1e-10, rms_tol=None, uncertainty=False)
-    rows = []
+    configs = []
     want = set(a.solvers.split(","))
     if "lm" in want:
         for ws in (False, "linear", True):
-            rows.append(run(f"lm (warm start {ws})", start, target, a.repeats, solver="lm",
-                            warm_start=ws, max_steps=100, **common))
+            configs.append((f"lm (warm start {ws})", dict(solver="lm", warm_start=ws,
+                                                          max_steps=100, **common)))
     for name in ("gn", "dogleg"):
         if name in want:
-            rows.append(run(name, start, target, a.repeats, solver=name, warm_start=False,
-                            max_steps=100, **common))
+            configs.append((name, dict(solver=name, warm_start=False, max_steps=100, **common)))
     if "bfgs" in want:
-        rows.append(run("bfgs", start, target, 1, solver="bfgs", warm_start=False,
-                        max_steps=1000, **common))
+        configs.append(("bfgs", dict(solver="bfgs", warm_start=False, max_steps=1000, **common)))
     adam_steps = 200 if a.quick else a.adam_steps
     if "adam" in want:
         for lr in ADAM_RATES:
-            rows.append(run(f"adam (lr {lr:g})", start, target, 1, solver="adam",
-                            learning_rate=lr, warm_start=False, max_steps=adam_steps, **common))
+            configs.append((f"adam (lr {lr:g})", dict(solver="adam", learning_rate=lr,
+                                                      warm_start=False, max_steps=adam_steps,
+                                                      **common)))
+    rows = [curve(label, start, target, **kw) for label, kw in configs]
+    rows = [finish(row, *t) for row, t in zip(rows, clean_times(configs, start, target,
+                                                                 a.repeats), strict=True)]
     unc = []
     for flag in (False, True, False, True):
         r = fitting.fit(start, target, solver="lm", warm_start=False, rtol=1e-10, atol=1e-10,

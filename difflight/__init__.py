@@ -29,6 +29,7 @@ from ._image_io import save_image as save_image
 from ._live import LivePixels as LivePixels
 from ._live import live_pixels as live_pixels
 from ._live import shade_live as shade_live
+from ._live import shade_live_channels as shade_live_channels
 from ._mesh import Mesh as Mesh
 from ._mesh import validate_mesh as validate_mesh
 from ._mesh_io import load_mesh as load_mesh

@@ -18,9 +18,9 @@ from jaxtyping import Array
 from ._compact import _round_up
 from ._params import concrete_value
 from ._raster import Fragments
-from ._shading import SceneTerms, slot_colours
+from ._shading import SceneTerms, _slot_channels
 
-__all__ = ["LivePixels", "live_pixels", "shade_live"]
+__all__ = ["LivePixels", "live_pixels", "shade_live", "shade_live_channels"]
 
 
 class LivePixels(eqx.Module):
@@ -94,21 +94,28 @@ def live_pixels(fragments: Fragments) -> LivePixels:
                       coverage=jnp.asarray(cov.reshape(-1)[pixels], dtype))
 
 
+def shade_live_channels(scene, fragments: Fragments, terms: SceneTerms, live: LivePixels,
+                        effects=None) -> tuple[Array, Array, Array, Array]:
+    """The R, G, B, A of the live pixels as four (P,) arrays (padding rows: the background):
+    `shade_live` unstacked. A residual built channel by channel from these needs no
+    transpose of (P, 4) rows (on XLA:CPU the strided copy cost as much as the shading)."""
+    if effects is not None and tuple(effects) != terms.effects:
+        raise ValueError("effects differ from those the terms were made with")
+    contrib, _ = _slot_channels(scene, fragments, terms.effects, terms, store=False)
+    S = fragments.samples
+    if not live.in_order:
+        contrib = [jnp.take(c, live.slots, axis=0, mode="fill", fill_value=0).sum(axis=1)
+                   for c in contrib]
+    if S > 1:
+        contrib = [c / (S * S) for c in contrib]
+    bg = jnp.asarray(scene.background, contrib[0].dtype)
+    rgb = tuple(c + live.background * bg[i] for i, c in enumerate(contrib))
+    return rgb + (live.coverage,)
+
+
 def shade_live(scene, fragments: Fragments, terms: SceneTerms, live: LivePixels,
                effects=None) -> Array:
     """(P, 4) RGBA of the live pixels (padding rows: the background), `== image.reshape(-1,
     4)[live.pixels]` of `shade_terms` (pure: call inside your jit). The materials are applied
     under the terms' effects (`effects`, if given, must be those)."""
-    if effects is not None and tuple(effects) != terms.effects:
-        raise ValueError("effects differ from those the terms were made with")
-    contrib, _ = slot_colours(scene, fragments, terms.effects, terms)
-    S = fragments.samples
-    if live.in_order:
-        rgb = contrib
-    else:
-        rgb = jnp.take(contrib, live.slots, axis=0, mode="fill", fill_value=0).sum(axis=1)
-    if S > 1:
-        rgb = rgb / (S * S)
-    bg = jnp.asarray(scene.background, contrib.dtype)
-    rgb = rgb + live.background[:, None] * bg[:3]
-    return jnp.concatenate([rgb, live.coverage[:, None]], axis=-1)
+    return jnp.stack(shade_live_channels(scene, fragments, terms, live, effects), axis=-1)

@@ -207,7 +207,8 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
         if p.structure != st:
             raise ValueError(f"fit_batch: item {b} has another structure than item 0 (free "
                              "paths, effects, image sizes or views differ); fit it apart")
-    per_item = (tuple(k for k in ("targets", "weights", "live_rows") if k in problems[0].data)
+    item_keys = ("targets", "weights", "live_rows", "dead_rss")
+    per_item = (tuple(k for k in item_keys if k in problems[0].data)
                 if shared_scene else tuple(problems[0].data))
     shared = {k: v for k, v in problems[0].data.items() if k not in per_item}
     batched = dict(data=_stack([{k: p.data[k] for k in per_item} for p in problems]),

@@ -80,6 +80,7 @@ class Backend:
     shade_terms: Callable | None = None
     live_pixels: Callable | None = None
     shade_live: Callable | None = None
+    shade_live_channels: Callable | None = None   # shade_live as (P,) channels (faster rows)
 
 
 _DEFAULT: list = []
@@ -98,7 +99,7 @@ def default_backend() -> Backend:
         _DEFAULT.append(Backend(dl.rasterize, dl.shade_fragments, dl.render, dl.scene_effects,
                                 *(getattr(dl, n, None) for n in (
                                     "lighting_terms", "shade_terms", "live_pixels",
-                                    "shade_live"))))
+                                    "shade_live", "shade_live_channels"))))
     return _DEFAULT[0]
 
 
@@ -257,6 +258,7 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
     terms = (fast and backend.lighting_terms is not None and backend.shade_terms is not None
              and all(p.in_material for p in params))
     view_fns, view_scenes, frags, effects, tgts, wts, chans = [], [], [], [], [], [], []
+    backgrounds = []
     term_list = []
     m = 0
     for t, (tgt, v) in enumerate(zip(tlist, vlist, strict=True)):
@@ -290,6 +292,7 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
             if terms:   # once per fit, shared by the warm start and the solve (_fit docs)
                 term_list.append(backend.lighting_terms(vs, frags[-1], effects=effects[-1]))
         view_fns.append(fn)
+        backgrounds.append(vs.background)
         view_scenes.append(None if fn is not None else (None if v is None else vs))
         tgts.append(jnp.asarray(img[..., :len(ch)], dtype))
         wts.append(jnp.asarray(w, dtype))
@@ -306,24 +309,42 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
     if terms:
         data["terms"] = tuple(term_list)
     if lives is not None:
-        # per target (P, C) rows of the target and of the weight (0 on padding rows): the
-        # residual's constants, gathered here rather than in every evaluation
+        # per target the (C, P) rows of the target and of the weight (0 on padding rows),
+        # channel-major like the residual: its constants, gathered here rather than in every
+        # evaluation
         data["live_rows"] = tuple(
-            (tg.reshape(-1, tg.shape[-1])[lv.pixels],
-             jnp.broadcast_to(w, tg.shape).reshape(-1, tg.shape[-1])[lv.pixels]
-             * lv.valid[:, None]) for tg, w, lv in zip(tgts, wts, lives, strict=True))
-        data.update(live=tuple(lives), dead=tuple(
-            jnp.asarray(_dead_mask(lv, img.shape[:2]), dtype)
-            for lv, img in zip(lives, tgts, strict=True)))
+            (tg.reshape(-1, tg.shape[-1])[lv.pixels].T,
+             (jnp.broadcast_to(w, tg.shape).reshape(-1, tg.shape[-1])[lv.pixels]
+              * lv.valid[:, None]).T) for tg, w, lv in zip(tgts, wts, lives, strict=True))
+        data["live"] = tuple(lives)
+        data["dead_rss"] = jnp.asarray(sum(
+            _dead_rss(f, lv, tg, w, bg)
+            for f, lv, tg, w, bg in zip(frags, lives, tgts, wts, backgrounds, strict=True)),
+            dtype)
     return Problem(structure=structure, data=data, z0=z0, x0=x0, m=m,
                    prepare_time=time.perf_counter() - t_start)
 
 
-def _dead_mask(live, shape) -> np.ndarray:
-    """(H, W): 1 where no fragment covers the pixel (its residual is constant)."""
-    dead = np.ones(shape[0] * shape[1])
-    dead[np.asarray(live.pixels)[np.asarray(live.valid)]] = 0.0
-    return dead.reshape(shape)
+def _dead_rss(fragments, live, target, weight, background) -> float:
+    """The sum of squares of the residual rows of the pixels no fragment covers (the rows
+    the live rows leave out). They show the background whatever the material (RGB: the
+    fragments' background weight times the background colour, alpha: the coverage,
+    box-filtered like the image), so the constant is computed here, once, on the host;
+    `tests/test_fit_terms.py` checks it against a render."""
+    H, W = target.shape[:2]
+    S = int(fragments.samples)
+    bgw = np.asarray(fragments.background, np.float64)
+    cov = np.asarray(fragments.coverage, np.float64)
+    if S > 1:
+        bgw = bgw.reshape(H, S, W, S).mean(axis=(1, 3))
+        cov = cov.reshape(H, S, W, S).mean(axis=(1, 3))
+    img = np.concatenate([bgw[..., None] * np.asarray(background, np.float64)[:3],
+                          cov[..., None]], axis=-1)[..., :target.shape[-1]]
+    dead = np.ones(H * W, bool)
+    dead[np.asarray(live.pixels)[np.asarray(live.valid)]] = False
+    r = (img - np.asarray(target, np.float64)) * np.broadcast_to(np.asarray(weight, np.float64),
+                                                                 target.shape)
+    return float(np.sum(r.reshape(H * W, -1)[dead] ** 2))
 
 
 def default_tolerances(scene, rtol, atol) -> tuple[float, float]:
@@ -338,12 +359,18 @@ def default_tolerances(scene, rtol, atol) -> tuple[float, float]:
 
 # --- the compiled residual and program -----------------------------------------------------------
 
-def model_residual(st: Structure, data: dict, values: list, live: bool = True):
+def model_residual(st: Structure, data: dict, values: list):
     """The weighted residual vector for the scene-unit values of the free components.
 
     When only materials are free (the terms path), rows are only the live pixels' (padding
-    rows are 0), channel-major per target ((C, P) flattened), unless `live` is False (then
-    (H, W, C) per target); the other rows are constant (see `dead_rss`)."""
+    rows are 0), channel-major per target ((C, P) flattened); the other rows are constant
+    (see `dead_rss`). Otherwise whole (H, W, C) images per target."""
+    return jnp.concatenate(residual_blocks(st, data, values))
+
+
+def residual_blocks(st: Structure, data: dict, values: list) -> list:
+    """`model_residual`'s rows in blocks: on the live rows one (P,) block per target and
+    channel, otherwise one (H * W * C,) block per target."""
     out = []
     main = None
     for t in range(len(st.effects)):
@@ -355,42 +382,35 @@ def model_residual(st: Structure, data: dict, values: list, live: bool = True):
         else:
             base = data["views"][t] if data["views"][t] is not None else data["scene"]
             sc = F.set_values(base, st.params, values)
-        if "terms" in data and live and "live" in data:
-            img = st.backend.shade_live(sc, data["frags"][t], data["terms"][t],
-                                        data["live"][t], st.effects[t])
-        elif "terms" in data:
+        n_ch = len(st.channels[t])  # (0, 1, 2) or (0, 1, 2, 3): a slice, not a gather
+        if "terms" in data and "live" in data:
+            args = (sc, data["frags"][t], data["terms"][t], data["live"][t], st.effects[t])
+            if st.backend.shade_live_channels is not None:
+                chans = st.backend.shade_live_channels(*args)
+            else:
+                rows = st.backend.shade_live(*args)
+                chans = [rows[:, c] for c in range(rows.shape[-1])]
+            tgt_rows, w_rows = data["live_rows"][t]
+            # channel-major (C, P): each channel's rows contiguous (`_sparse_jac`), built
+            # from the channels without a transpose
+            out.extend((chans[c] - tgt_rows[c]) * w_rows[c] for c in range(n_ch))
+            continue
+        if "terms" in data:
             img = st.backend.shade_terms(sc, data["frags"][t], data["terms"][t],
                                          effects=st.effects[t])
         elif st.fast:
             img = st.backend.shade_fragments(sc, data["frags"][t], effects=st.effects[t])
         else:
             img = st.backend.render(sc, effects=st.effects[t])
-        n_ch = len(st.channels[t])  # (0, 1, 2) or (0, 1, 2, 3): a slice, not a gather
-        if live and "live_rows" in data:      # the live rows of target and weight, gathered once
-            tgt_rows, w_rows = data["live_rows"][t]
-            # channel-major (C, P): each channel's rows contiguous (`_sparse_jac`)
-            r = ((img[..., :n_ch] - tgt_rows) * w_rows).T
-        else:                                 # whole (H, W, C) images
-            r = (img[..., :n_ch] - data["targets"][t]) * data["weights"][t]
+        r = (img[..., :n_ch] - data["targets"][t]) * data["weights"][t]   # (H, W, C) images
         out.append(r.reshape(-1))
-    return jnp.concatenate(out)
+    return out
 
 
-def dead_rss(st: Structure, data: dict, z):
+def dead_rss(data: dict, dtype):
     """The sum of squares of the residual rows the live rows leave out (constant in the
-    material; 0 without the terms path)."""
-    if "live" not in data:
-        return jnp.zeros((), z.dtype)
-    values = F.to_scene(st.params, data["consts"], z)
-    r = model_residual(st, data, values, live=False)
-    total, i = 0.0, 0
-    for t in range(len(st.effects)):
-        H, W = data["dead"][t].shape
-        n = H * W * len(st.channels[t])
-        rt = r[i:i + n].reshape(H, W, -1) * data["dead"][t][..., None]
-        total = total + jnp.sum(rt * rt)
-        i += n
-    return total
+    material, computed in `prepare`; 0 without the terms path)."""
+    return data.get("dead_rss", jnp.zeros((), dtype))
 
 
 def residual_of_z(st: Structure, data: dict, z):
@@ -406,7 +426,7 @@ def saturated_mask(st: Structure, data: dict):
     out = []
     for t in range(len(st.effects)):
         if "live_rows" in data:
-            sat = (data["live_rows"][t][0] >= 1.0 - 1e-6).T
+            sat = data["live_rows"][t][0] >= 1.0 - 1e-6
         else:
             sat = data["targets"][t] >= 1.0 - 1e-6
         out.append(sat.reshape(-1))
@@ -445,23 +465,24 @@ def _normal_equations(st: Structure, data: dict):
     pattern = channel_pattern(st.params) if st.terms else None
     if pattern is None or "live" not in data:
         return None
-    blocks = tuple((int(data["live"][t].pixels.shape[0]), st.channels[t])
-                   for t in range(len(st.effects)))
+    block_channels = [c for chans in st.channels for c in chans]   # residual_blocks' order
     sizes = np.cumsum([p.n_comp for p in st.params])[:-1]
 
-    def residual_of_x(x, d):
-        return model_residual(st, d, jnp.split(x, sizes))
+    def blocks_of_x(x, d):
+        return residual_blocks(st, d, jnp.split(x, sizes))
 
-    normal_x = sparse_normal_equations(residual_of_x, pattern, blocks)
+    normal_x = sparse_normal_equations(blocks_of_x, pattern, block_channels)
 
     def normal(z, d):
         def chart(zz):
             return _flat(F.to_scene(st.params, d["consts"], zz))
         # the barrier: the same for the chart's values (computed once, not per entry)
-        x = jax.lax.optimization_barrier(chart(z))
-        D = jax.jacfwd(chart)(z)                          # diagonal here
+        # dx/dz is diagonal (colour components and shininess fold one by one): its diagonal
+        # is one forward-mode product with ones
+        x, dx = jax.jvp(chart, (z,), (jnp.ones_like(z),))
+        x = jax.lax.optimization_barrier(x)
         r, g, H = normal_x(x, d)
-        return r, D.T @ g, D.T @ H @ D
+        return r, dx * g, dx[:, None] * H * dx[None, :]
 
     return normal
 
@@ -477,7 +498,7 @@ def solver_for(solver, opt, problem: Problem, rtol: float, atol: float):
 
 def solve_core(st: Structure, cfg: Config, solver, data: dict, z0):
     """Solver loop, final residual, the Jacobian's R factor and the chart Jacobian G."""
-    dead = dead_rss(st, data, z0)          # constant: the rows the terms path leaves out
+    dead = dead_rss(data, z0.dtype)        # constant: the rows the terms path leaves out
     ne = (_normal_equations(st, data) if isinstance(solver, NormalLevenbergMarquardt)
           else None)
     y, n, res, hist, phist = solve_loop(

@@ -48,9 +48,15 @@ def dense_normal_equations(fn: Callable, y: Array, args: PyTree):
 
 def _cauchy(rtol, atol, norm, y, y_diff, f, f_diff):
     """optimistix's Cauchy termination: small change of both `y` and the residual."""
-    y_ok = norm(jnp.abs(y_diff) / (atol + rtol * jnp.abs(y))) < 1
-    f_ok = norm(jnp.abs(f_diff) / (atol + rtol * jnp.abs(f))) < 1
-    return y_ok & f_ok
+    if norm is optx.max_norm:
+        # max |d| / (atol + rtol |x|) < 1 entry by entry, without a division per residual
+        # row (the same answer, 0 / 0 included: not small)
+        def small(x, d):
+            return jnp.all(jnp.abs(d) < atol + rtol * jnp.abs(x))
+    else:
+        def small(x, d):
+            return norm(jnp.abs(d) / (atol + rtol * jnp.abs(x))) < 1
+    return small(y, y_diff) & small(f, f_diff)
 
 
 class _State(eqx.Module):

@@ -79,38 +79,38 @@ def channel_pattern(params: Sequence[FreeParam]) -> ChannelPattern | None:
     return ChannelPattern(channels=tuple(chans), group=tuple(group))
 
 
-def sparse_normal_equations(residual: Callable, pattern: ChannelPattern,
-                            blocks: Sequence[tuple[int, tuple[int, ...]]]) -> Callable:
-    """`(z, args) -> (r, J^T r, J^T J)` of `residual(z, args)`, whose rows are, per target,
-    its channels x `P` pixels (channel-major), `blocks` = ((P, channels), ...) in order."""
+def sparse_normal_equations(residual_blocks: Callable, pattern: ChannelPattern,
+                            block_channels: Sequence[int]) -> Callable:
+    """`(z, args) -> (r, J^T r, J^T J)` of the residual whose rows are the blocks
+    `residual_blocks(z, args)` (a sequence of 1-D arrays, block b's rows all of channel
+    `block_channels[b]`), `r` their concatenation.
+
+    The compressed columns and the residual of all blocks of one size go into one (B, P,
+    G + 1) array and one batched dot gives every block's Gram matrix (on XLA:CPU faster than
+    a dot per block, or pixels minor: measured)."""
     n = len(pattern.group)
     G = pattern.n_groups
+    group = np.asarray(pattern.group, int)
 
     def normal(z, args):
-        r, lin = jax.linearize(lambda y: residual(y, args), z)
-        # (m, G + 1): the compressed columns and the residual, rows as the residual's
-        X = jnp.concatenate([jax.vmap(lin, out_axes=1)(pattern.seeds(z.dtype)), r[:, None]],
-                            axis=1)
-        H = jnp.zeros((n, n), r.dtype)
-        g = jnp.zeros((n,), r.dtype)
-        off = 0
-        for P, chans in blocks:
-            size, nc = P * len(chans), len(chans)
-            Xt = X[off:off + size].reshape(nc, P, G + 1)
-            # per channel the sums over pixels of all products of two columns: one batched
-            # dot (channel-major rows make each channel's block contiguous)
-            gram = jnp.einsum("cpa,cpb->cab", Xt, Xt)
-            for ci, ch in enumerate(chans):
-                cols = np.asarray([j for j in range(n) if ch in pattern.channels[j]], int)
-                if cols.size == 0:
-                    continue
-                grp = np.asarray([pattern.group[j] for j in cols], int)
-                block = gram[ci]
-                H = H.at[np.ix_(cols, cols)].add(block[np.ix_(grp, grp)])
-                g = g.at[cols].add(block[grp, G])
-            off += size
-        if off != r.shape[0]:
-            raise AssertionError(f"residual has {r.shape[0]} rows, blocks {off}")
-        return r, g, H
+        rs, lin = jax.linearize(lambda y: tuple(residual_blocks(y, args)), z)
+        if len(rs) != len(block_channels):
+            raise AssertionError(f"{len(rs)} residual blocks, {len(block_channels)} channels")
+        Ts = jax.vmap(lin, out_axes=1)(pattern.seeds(z.dtype))   # per block (P, G)
+        grams, chans = [], []
+        for P in sorted({r_b.shape[0] for r_b in rs}):    # blocks of one size: one dot
+            ids = [b for b, r_b in enumerate(rs) if r_b.shape[0] == P]
+            X = jnp.stack([jnp.concatenate([Ts[b], rs[b][:, None]], axis=1) for b in ids])
+            grams.append(jnp.einsum("bpi,bpj->bij", X, X))   # (B, G + 1, G + 1)
+            chans += [block_channels[b] for b in ids]
+        gram = jnp.concatenate(grams)
+        # M[b, j]: block b's rows move with coordinate j; J^T J and J^T r in one gather and
+        # contraction each (static index maps, no scatters)
+        M = np.asarray([[float(ch in pattern.channels[j]) for j in range(n)] for ch in chans])
+        M = jnp.asarray(M, z.dtype)
+        sub = gram[:, group[:, None], group[None, :]]      # (B, n, n)
+        H = jnp.einsum("bij,bi,bj->ij", sub, M, M)
+        g = jnp.einsum("bi,bi->i", gram[:, group, G], M)
+        return jnp.concatenate(rs), g, H
 
     return normal

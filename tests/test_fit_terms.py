@@ -29,10 +29,14 @@ def _pair(scene, target, **kw):
 def _same(a, b, rtol=1e-6):
     assert a.terms_path and not b.terms_path
     assert a.result == b.result == "converged"
-    # the same iterates (rounding apart): equal losses step by step until the loss is flat,
-    # where rounding decides the step at which rtol/atol stop the solver
-    assert abs(a.steps - b.steps) <= 4
-    n = min(a.steps, b.steps, 6)
+    # the same iterates (rounding apart): equal losses step by step until the loss is flat.
+    # There rounding decides how many steps the trust region rejects before rtol/atol stop
+    # the solver, so the step counts may differ, by steps at the final loss only
+    n = min(a.steps, b.steps)
+    for r in (a, b):
+        np.testing.assert_allclose(r.history[n - 1:r.steps], r.history[r.steps - 1],
+                                   rtol=1e-9)
+    n = min(n, 6)
     np.testing.assert_allclose(a.history[:n], b.history[:n], rtol=1e-6)
     va, vb = a.values, b.values
     for k in va:
@@ -138,3 +142,26 @@ def test_a_float32_fit_of_a_noisy_target_converges():
                         uncertainty=False)
     assert r.result == "converged" and r.steps < 60, (r.result, r.steps)
     np.testing.assert_allclose(r.value("lights[0].position"), [2.0, -2.0, 3.0], atol=0.02)
+
+
+def test_dead_rows_with_views_masks_weights_and_a_backend_without_channels():
+    """The constant rows (`prepare` computes them on the host) with two views of different
+    backgrounds, a mask and weights; a backend that only has `shade_live` (rows split into
+    channels by the fit) gives the same fit as difflight's `shade_live_channels`."""
+    truth = sphere_scene(PLASTIC, n=20)
+    other = eqx.tree_at(lambda s: s.camera, truth, dl.Camera.look_at((2.5, -2.0, 2.0)))
+    other = eqx.tree_at(lambda s: s.background, other, np.array([0.3, 0.1, 0.0, 1.0]))
+    targets = [np.array(dl.render(v)) for v in (truth, other)]
+    targets[0][..., :3] += 0.02             # every row off, the dead ones too
+    mask = np.arange(400).reshape(20, 20) % 3 > 0
+    weight = np.linspace(0.5, 1.5, 400).reshape(20, 20)
+    kw = dict(views=[with_material(v, WRONG) for v in (truth, other)], masks=[mask, None],
+              weights=[weight, 2.0], max_steps=40)
+    start = with_material(truth, WRONG)
+    a, b = _pair(start, targets, **kw)
+    _same(a, b)
+    assert a.rms > 0.01
+    split = dataclasses.replace(default_backend(), shade_live_channels=None)
+    c = fitting.fit(start, targets, backend=split, warm_start=False, rms_tol=None, **kw)
+    assert c.terms_path and c.steps == a.steps
+    np.testing.assert_allclose(c.history, a.history, rtol=1e-12)
