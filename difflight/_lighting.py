@@ -25,6 +25,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from ._effects import LightEffects, ShadeEffects, shade_effects
 from ._numerics import (
+    clamp01,
     float_dtype,
     positive_part,
     safe_divide,
@@ -235,7 +236,7 @@ def shade_channels(effects: ShadeEffects, positions: Float[Array, "... 3"],
     alpha = material.diffuse[..., 3]
     shape = jnp.broadcast_shapes(*(jnp.shape(c) for c in (*V, *n, alpha)),
                                  *(jnp.shape(c) for c in rgb))
-    out = [jnp.broadcast_to(jnp.clip(jnp.asarray(c, dtype), 0.0, 1.0), shape) for c in rgb]
+    out = [jnp.broadcast_to(clamp01(jnp.asarray(c, dtype)), shape) for c in rgb]
     out.append(jnp.broadcast_to(alpha, shape))
     return tuple(out)
 

@@ -26,6 +26,7 @@ __all__ = [
     "safe_normalize",
     "safe_pow",
     "positive_part",
+    "clamp01",
     "float_dtype",
     "safe_atan2",
     "safe_norm3",
@@ -108,6 +109,17 @@ def positive_part(x: ArrayLike) -> Array:
     """
     x = jnp.asarray(x)
     return jnp.where(x > 0, x, 0.0)
+
+
+def clamp01(x: ArrayLike) -> Array:
+    """GL's colour clamp to [0, 1]; its derivative is 1 on [0, 1] (ends included: the inside's
+    one-sided value) and 0 outside.
+
+    (`jnp.clip` splits the gradient 1/2 : 1/2 at an end, and its forward-mode derivative
+    materialises two tie masks per clamped array on XLA:CPU: six per RGB image.)
+    """
+    x = jnp.asarray(x)
+    return jnp.where(x < 0, jnp.zeros_like(x), jnp.where(x > 1, jnp.ones_like(x), x))
 
 
 def safe_pow(x: ArrayLike, s: ArrayLike) -> Array:

@@ -28,7 +28,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from ._effects import ShadeEffects
 from ._lighting import _cast, _split, light_terms, select_material
-from ._numerics import float_dtype, pow_from_log, safe_log_base, safe_normalize3
+from ._numerics import clamp01, float_dtype, pow_from_log, safe_log_base, safe_normalize3
 from ._params import Light, LightModel, Material
 
 __all__ = ["LightTerms", "light_terms_at", "apply_material"]
@@ -144,6 +144,6 @@ def apply_material(effects: ShadeEffects, terms: LightTerms, material: Material,
             total = total + m.diffuse[..., c] * terms.diffuse[c]
         if spec is not None:
             total = total + m.specular[..., c] * spec[c]
-        rgb.append(jnp.clip(total, 0.0, 1.0))
+        rgb.append(clamp01(total))
     rgb.append(jnp.broadcast_to(m.diffuse[..., 3], (N,)))
     return jnp.stack(rgb, axis=-1)

@@ -113,8 +113,11 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         def rejected(descent_state):
             return y, state.f_info, state.residual, state.aux, descent_state, jnp.array(False)
 
-        y, info, r, aux, descent_state, terminate = jax.lax.cond(
-            accept, accepted, rejected, state.descent_state)
+        # both branches, then a select: a `lax.cond` here made XLA:CPU copy the residual
+        # vector in and out of its branches (three copies a step)
+        y, info, r, aux, descent_state, terminate = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(accept, a, b), accepted(state.descent_state),
+            rejected(state.descent_state))
         y_descent, descent_result = self.descent.step(step_size, descent_state)
         result = optx.RESULTS.where(search_result == optx.RESULTS.successful, descent_result,
                                     search_result)
