@@ -8,7 +8,7 @@ specular RGB, shininess). Error = the largest relative error of the 10.
 For each solver: compile time (apart); the error after every step against the wall time of
 that step (host clock read by the progress hook: the curves in the JSON); the solve time of
 clean runs (no progress hook, which syncs the host every step; the fastest of `--repeats`
-rounds, each running every solver in turn, so that all see the same load); and the
+rounds, each running every solver in turn, in a new order each round); and the
 time to reach 1e-3 and 1e-4, estimated without the hook as the clean warm start plus the
 clean loop time pro rata of the steps needed (all steps cost the same). Adam runs with three
 learning rates and the best is compared with LM. Writes benchmarks/results/fit.json and
@@ -99,11 +99,14 @@ def curve(label, scene, target, **kw):
 
 def clean_times(configs, scene, target, rounds):
     """The fastest of `rounds` clean runs (no progress hook, which syncs the host every step)
-    of every configuration, run in turn round by round: the solvers compared see the same
-    stretches of a shared machine's load."""
+    of every configuration, all of them in turn round by round, so the solvers compared see
+    the same stretches of a shared machine's load, in a new (seeded) order every round: a
+    short fit right after a long one (Adam's) was up to 1.5x slower than when repeated, and
+    no solver should always be the one that follows."""
     best = [(np.inf, 0.0)] * len(configs)
-    for _ in range(rounds):
-        for i, (_, kw) in enumerate(configs):
+    for k in range(rounds):
+        for i in np.random.default_rng(k).permutation(len(configs)):
+            kw = configs[i][1]
             r = fitting.fit(scene, target, **kw)
             if r.solve_time < best[i][0]:
                 best[i] = (r.solve_time, r.warm_start_time)
@@ -168,7 +171,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dtype", default="float64", choices=("float64", "float32"))
     ap.add_argument("--adam-steps", type=int, default=3000)
-    ap.add_argument("--repeats", type=int, default=5,
+    ap.add_argument("--repeats", type=int, default=7,
                     help="rounds of clean runs of every solver (the fastest counts)")
     ap.add_argument("--quick", action="store_true", help="small image, few steps (smoke run)")
     ap.add_argument("--solvers", default="lm,gn,dogleg,bfgs,adam")

@@ -481,8 +481,8 @@ def _normal_equations(st: Structure, data: dict):
         # is one forward-mode product with ones
         x, dx = jax.jvp(chart, (z,), (jnp.ones_like(z),))
         x = jax.lax.optimization_barrier(x)
-        r, g, H = normal_x(x, d)
-        return r, dx * g, dx[:, None] * H * dx[None, :]
+        r, g, H, rr = normal_x(x, d)
+        return r, dx * g, dx[:, None] * H * dx[None, :], rr
 
     return normal
 

@@ -16,8 +16,9 @@ so its iterates are `optimistix.LevenbergMarquardt`'s to rounding (tested). With
 `optimistix.Dogleg` (`normal_gauss_newton`, `normal_dogleg`).
 
 The normal equations come from `options["normal_equations"]`: a function
-`(y, args) -> (residual, J^T residual, J^T J, aux)`. Without it they are formed densely from
-`jax.jacfwd` of `fn` (the generic case, and the reference the tests compare with).
+`(y, args) -> (residual, J^T residual, J^T J, residual^T residual, aux)`. Without it they are
+formed densely from `jax.jacfwd` of `fn` (the generic case, and the reference the tests
+compare with).
 """
 
 from __future__ import annotations
@@ -39,11 +40,11 @@ _Info = optx.FunctionInfo.EvalGradHessian
 
 
 def dense_normal_equations(fn: Callable, y: Array, args: PyTree):
-    """`(r, J^T r, J^T J, aux)` of a least-squares `fn(y, args) -> (r, aux)` with `J`
+    """`(r, J^T r, J^T J, r^T r, aux)` of a least-squares `fn(y, args) -> (r, aux)` with `J`
     materialised by one forward-mode product per coordinate (y a flat vector, r a vector)."""
     r, lin, aux = jax.linearize(lambda z: fn(z, args), y, has_aux=True)
     J = jax.vmap(lin, out_axes=1)(jnp.eye(y.shape[0], dtype=y.dtype))
-    return r, J.T @ r, J.T @ J, aux
+    return r, J.T @ r, J.T @ J, jnp.sum(r * r), aux
 
 
 def _cauchy(rtol, atol, norm, y, y_diff, f, f_diff):
@@ -84,9 +85,10 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
 
     def _normal(self, fn, y, args, options):
         ne = options.get("normal_equations")
-        r, g, H, aux = (ne(y, args) if ne is not None else dense_normal_equations(fn, y, args))
+        r, g, H, rr, aux = (ne(y, args) if ne is not None
+                            else dense_normal_equations(fn, y, args))
         hess = lx.MatrixLinearOperator(H, lx.positive_semidefinite_tag)
-        return _Info(0.5 * jnp.sum(r * r), g, hess), r, aux
+        return _Info(0.5 * rr, g, hess), r, aux
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
         info_struct, r_struct, _ = eqx.filter_eval_shape(self._normal, fn, y, args, options)

@@ -127,7 +127,7 @@ def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
     GN, Dogleg, BFGS). Unused entries are NaN. `loss_offset` (constant residual rows left
     out of `residual_fn`, as 0.5 * their sum of squares) is added to the history and to what
     the progress hook sees, not to what the solver sees. `normal_equations(y, args) -> (r,
-    J^T r, J^T J)` is handed to solvers that take it (`NormalLevenbergMarquardt`).
+    J^T r, J^T J, r^T r)` is handed to solvers that take it (`NormalLevenbergMarquardt`).
     """
     if least_squares:
         def fn(y, a):
@@ -145,8 +145,8 @@ def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
     options: dict = {}
     if normal_equations is not None:
         def ne(y, a):
-            r, g, H = normal_equations(y, a)
-            return r, g, H, 0.5 * jnp.sum(r * r)
+            r, g, H, rr = normal_equations(y, a)
+            return r, g, H, rr, 0.5 * rr
         options["normal_equations"] = ne
     tags = frozenset()
     state = solver.init(fn, y0, args, options, f_struct, aux_struct, tags)

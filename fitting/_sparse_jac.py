@@ -81,7 +81,7 @@ def channel_pattern(params: Sequence[FreeParam]) -> ChannelPattern | None:
 
 def sparse_normal_equations(residual_blocks: Callable, pattern: ChannelPattern,
                             block_channels: Sequence[int]) -> Callable:
-    """`(z, args) -> (r, J^T r, J^T J)` of the residual whose rows are the blocks
+    """`(z, args) -> (r, J^T r, J^T J, r^T r)` of the residual whose rows are the blocks
     `residual_blocks(z, args)` (a sequence of 1-D arrays, block b's rows all of channel
     `block_channels[b]`), `r` their concatenation.
 
@@ -111,6 +111,6 @@ def sparse_normal_equations(residual_blocks: Callable, pattern: ChannelPattern,
         sub = gram[:, group[:, None], group[None, :]]      # (B, n, n)
         H = jnp.einsum("bij,bi,bj->ij", sub, M, M)
         g = jnp.einsum("bi,bi->i", gram[:, group, G], M)
-        return jnp.concatenate(rs), g, H
+        return jnp.concatenate(rs), g, H, jnp.sum(gram[:, G, G])   # r^T r from the Grams
 
     return normal

@@ -122,10 +122,11 @@ def test_compressed_normal_equations_equal_the_dense_ones(name, scene, free, kw)
     ne = FF._normal_equations(pb.structure, pb.data)
     assert ne is not None
     z = pb.z0 + 0.01 * jnp.arange(pb.z0.shape[0])
-    r, g, H = jax.jit(ne)(z, pb.data)
+    r, g, H, rr = jax.jit(ne)(z, pb.data)
     res = jax.jit(lambda z, d: FF.residual_of_z(pb.structure, d, z))
     J = jax.jacfwd(lambda zz: res(zz, pb.data))(z)
     np.testing.assert_allclose(np.asarray(r), np.asarray(res(z, pb.data)), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(float(rr), float(np.sum(np.asarray(r) ** 2)), rtol=1e-12)
     scale = float(np.max(np.abs(J.T @ J)))
     assert scale > 0
     np.testing.assert_allclose(np.asarray(H), np.asarray(J.T @ J), rtol=0, atol=1e-11 * scale)
@@ -138,7 +139,7 @@ def test_two_sided_back_material_pattern():
     free = ["material.diffuse", "back_material.diffuse", "back_material.shininess"]
     pb = FF.prepare(with_material(scene, WRONG), np.asarray(dl.render(scene)), free)
     ne = FF._normal_equations(pb.structure, pb.data)
-    r, g, H = jax.jit(ne)(pb.z0, pb.data)
+    r, g, H, _ = jax.jit(ne)(pb.z0, pb.data)
     J = jax.jacfwd(lambda zz: FF.residual_of_z(pb.structure, pb.data, zz))(pb.z0)
     assert np.all(np.any(np.asarray(J)[:, 3:] != 0, axis=0))    # the back material is seen
     np.testing.assert_allclose(np.asarray(H), np.asarray(J.T @ J), rtol=0,
