@@ -16,14 +16,15 @@ shininess), the lights are held too, and GL's colour is affine in the material c
 power in the shininess: the light terms (`difflight.lighting_terms`: normals, attenuation,
 spots, half vectors) are computed once per fit, in `prepare` with the visibility, and shared by
 the warm start and the solve; each residual runs only
-`difflight.shade_live`: the materials applied to the terms, gathered into the pixels some
+`difflight.shade_live_channels`: the materials applied to the terms, gathered into the pixels some
 fragment covers. The residual then has only those rows (background pixels cannot change;
 their constant sum of squares is added to the reported loss, RMS and history). There "lm",
 "gn" and "dogleg" run on normal equations from a compressed Jacobian (`_sparse_jac`,
 `_normal_lm`: colour channels do not mix, 4 forward-mode products for 10 columns). Measured on
 torus-256 (benchmarks/bench_fit.py, 10 material numbers, float64, 2-core CPU): LM to 1e-4
 0.69 -> 0.15 s (terms path; steps of ~25 ms: the materialised 98,304 x 10 Jacobian) -> 0.033 s
-(compressed normal equations; steps of ~5 ms), Adam ~5 -> ~2 ms per step.
+(compressed normal equations; steps of ~5 ms) -> 0.011-0.016 s (channel-major rows, the
+constant rows summed in `prepare`; steps of ~1.5-2.5 ms), Adam ~5 -> ~2 -> 1.0-1.7 ms per step.
 
 **Views.** Each target has a scene: `views[t]` is a `Scene` (the free values are written into
 it at the same paths, everything else is its own: camera, lights, size) or a function

@@ -17,8 +17,8 @@ wins ("multi-start"); `B`'s ambient/diffuse/emission columns do not depend on th
 are computed once. The warm start is kept only if its loss beats the start's.
 
 **Measured** (benchmarks/bench_fit.py, torus-256, idle 2-core CPU, on fit's terms path): from
-a moderately wrong start LM needs 6 steps to 1e-4 cold (0.033 s) and 5 with the warm start
-(0.115 s: the warm start's 8 linear solves cost more than the step they save). It pays off from
+a moderately wrong start LM needs 6 steps to 1e-4 cold (0.011 s) and 5 with the warm start
+(0.070 s: the warm start's 8 linear solves cost more than the step they save). It pays off from
 far-off exponents: on the 32 x 32 test sphere, cold LM started at shininess 120 (true 5) or 128
 (true 3) stalls at max_steps with 20-40x relative errors, while the warm-started fit converges
 in 9 and 1 steps; on torus-256 cold LM converges from all five far-off starts (8-27 steps), the
