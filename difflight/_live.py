@@ -18,7 +18,7 @@ from jaxtyping import Array
 from ._compact import _round_up
 from ._params import concrete_value
 from ._raster import Fragments
-from ._shading import SceneTerms, _slot_channels
+from ._shading import SceneTerms, slot_channels
 
 __all__ = ["LivePixels", "live_pixels", "shade_live", "shade_live_channels"]
 
@@ -101,7 +101,7 @@ def shade_live_channels(scene, fragments: Fragments, terms: SceneTerms, live: Li
     transpose of (P, 4) rows (on XLA:CPU the strided copy cost as much as the shading)."""
     if effects is not None and tuple(effects) != terms.effects:
         raise ValueError("effects differ from those the terms were made with")
-    contrib, _ = _slot_channels(scene, fragments, terms.effects, terms, store=False)
+    contrib, _ = slot_channels(scene, fragments, terms.effects, terms, store=False)
     S = fragments.samples
     if not live.in_order:
         contrib = [jnp.take(c, live.slots, axis=0, mode="fill", fill_value=0).sum(axis=1)

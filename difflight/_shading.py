@@ -36,7 +36,7 @@ from ._raster import Fragments
 from ._terms import apply_material, light_terms_at
 
 __all__ = ["eye_geometry", "shade_object", "object_terms", "shade_object_terms", "scene_terms",
-           "SceneTerms", "slot_colours", "composite"]
+           "SceneTerms", "slot_channels", "slot_colours", "composite"]
 
 
 def eye_geometry(scene, obj):
@@ -224,7 +224,7 @@ def scene_terms(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...]) 
                       local_faces=tuple(lfs), bary=bary, front_facing=ff, weight=w)
 
 
-def _slot_channels(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
+def slot_channels(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
                    terms: SceneTerms | None = None, store: bool = True):
     """The weighted `w_k c_k` of every processed slot as three (n,) channel arrays (R, G,
     B), and the slot indices (`store`: see `_to_slots_packed`)."""
@@ -249,7 +249,7 @@ def _slot_channels(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...
 def slot_colours(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
                  terms: SceneTerms | None = None):
     """The weighted RGB `w_k c_k` of every processed slot (n, 3), and the slot indices."""
-    rgb, idx = _slot_channels(scene, fragments, effects, terms, store=False)
+    rgb, idx = slot_channels(scene, fragments, effects, terms, store=False)
     return jnp.stack(rgb, axis=-1), idx
 
 
@@ -277,7 +277,7 @@ def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
         # each channel summed into its samples on its own: a stack of the (n,) channels of
         # lit slots would be fused into one loop that recomputes every slot's lighting once
         # per channel
-        contrib, idx = _slot_channels(scene, fragments, effects, terms)
+        contrib, idx = slot_channels(scene, fragments, effects, terms)
         out = jnp.stack([to_samples(c, idx) for c in contrib], axis=-1)
     else:
         # flat and Gouraud slots only interpolate stored colours: one scatter of (n, 3) rows

@@ -75,9 +75,9 @@ class FitResult:
       `fast_path`: visibility was cached; `terms_path`: only materials were free, so the light
       terms were computed once and each residual re-ran only the materials
       (`difflight.lighting_terms`);
-      `compressed_jacobian`: "lm" ran on normal equations assembled from a compressed
-      Jacobian (one forward-mode product per group of columns that move disjoint colour
-      channels, `fitting._sparse_jac`) instead of the materialised one: same iterates;
+      `compressed_jacobian`: "lm", "gn" or "dogleg" ran on normal equations assembled from a
+      compressed Jacobian (one forward-mode product per group of columns that move disjoint
+      colour channels, `fitting._sparse_jac`) instead of the materialised one: same iterates;
       `spot_softness`: the spot-edge width used (0: GL's hard edge).
     - `warnings`: undetermined combinations, parameters at bounds; `undetermined`: the
       combinations as tuples of field paths; `sigma`: `sqrt(RSS / (m - n))`.

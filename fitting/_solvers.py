@@ -5,13 +5,14 @@
 | "lm" (default) | `optimistix.LevenbergMarquardt` | the residual vector (per pixel and channel) |
 | "gn" | `optimistix.GaussNewton` | the residual vector |
 | "dogleg" | `optimistix.Dogleg` | the residual vector |
-
-(LM, GN and Dogleg solve their linear steps through the normal equations, see
-`normal_solver`. On `fit`'s terms path (only materials free) the names "lm", "gn", "dogleg"
-run the same optimistix descent and search on normal equations assembled from a compressed
-Jacobian, `on_normal_equations` / `fitting._normal_lm`: the same iterates, ~3x cheaper steps.)
 | "bfgs" | `optimistix.BFGS` | the loss `0.5 * sum(r^2)` |
 | "adam" | `optimistix.OptaxMinimiser(optax.adam(learning_rate))` | the loss |
+
+LM, GN and Dogleg solve their linear steps through the normal equations (`normal_solver`).
+On `fit`'s terms path (only materials free) the names "lm", "gn", "dogleg" run the same
+optimistix descent and search on normal equations assembled from a compressed Jacobian
+(`on_normal_equations`, `fitting._normal_lm`): the same iterates, steps ~10x cheaper than
+with the materialised Jacobian (~25 -> 1.5-2.5 ms on torus-256).
 
 Any `optimistix.AbstractLeastSquaresSolver` or `AbstractMinimiser` instance is accepted too.
 Solvers are cached per (name, rtol, atol, learning_rate) so repeated fits reuse one compiled

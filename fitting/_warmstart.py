@@ -16,13 +16,14 @@ of exponents (`SHININESS_GRID` and the start value) and the one with the smalles
 wins ("multi-start"); `B`'s ambient/diffuse/emission columns do not depend on the exponent and
 are computed once. The warm start is kept only if its loss beats the start's.
 
-**Measured** (benchmarks/bench_fit.py, torus-256, idle 2-core CPU, on fit's terms path): from
-a moderately wrong start LM needs 6 steps to 1e-4 cold (0.011 s) and 5 with the warm start
-(0.070 s: the warm start's 8 linear solves cost more than the step they save). It pays off from
-far-off exponents: on the 32 x 32 test sphere, cold LM started at shininess 120 (true 5) or 128
-(true 3) stalls at max_steps with 20-40x relative errors, while the warm-started fit converges
-in 9 and 1 steps; on torus-256 cold LM converges from all five far-off starts (8-27 steps), the
-warm start in 1-11. `fit` uses it by default for that robustness; pass `warm_start=False` for speed.
+**Measured** (benchmarks/bench_fit.py, torus-256, 2-core CPU at load 1.5-1.7, fit's terms
+path): from a moderately wrong start LM needs 6 steps to 1e-4 cold (0.011 s) and 5 with the
+warm start (0.070 s: the warm start's 8 linear solves cost more than the step they save). It
+pays off from far-off exponents: on the 32 x 32 test sphere, cold LM started at shininess 120
+(true 5) or 128 (true 3) stalls at max_steps with 20-40x relative errors, while the
+warm-started fit converges in 9 and 1 steps; on torus-256 cold LM converges from all five
+far-off starts (8-27 steps), the warm start in 1-11. `fit` uses it by default for that
+robustness; pass `warm_start=False` for speed.
 """
 
 from __future__ import annotations
