@@ -58,6 +58,8 @@ from ._solvers import (
 )
 from ._sparse_jac import channel_pattern, sparse_normal_equations
 from ._uncertainty import NOISE_8BIT, analyse
+from ._warmstart import SATURATED as _SATURATED
+from ._warmstart import compressed_warm_start
 from ._warmstart import warm_start as _warm_start
 
 __all__ = ["fit", "Backend", "default_backend", "prepare", "Problem"]
@@ -427,9 +429,9 @@ def saturated_mask(st: Structure, data: dict):
     out = []
     for t in range(len(st.effects)):
         if "live_rows" in data:
-            sat = data["live_rows"][t][0] >= 1.0 - 1e-6
+            sat = data["live_rows"][t][0] >= _SATURATED
         else:
-            sat = data["targets"][t] >= 1.0 - 1e-6
+            sat = data["targets"][t] >= _SATURATED
         out.append(sat.reshape(-1))
     return jnp.concatenate(out)
 
@@ -534,6 +536,19 @@ def warm_program(tree):
 
 
 def warm_core(st: Structure, grid: bool, data: dict, z0):
+    """The warm start: on the terms path from the compressed Jacobian's Gram matrices
+    (`compressed_warm_start`), otherwise from a dense basis of the colour columns."""
+    pattern = channel_pattern(st.params) if st.terms else None
+    if pattern is not None and "live" in data:
+        sizes = np.cumsum([p.n_comp for p in st.params])[:-1]
+        # residual_blocks' order: per target, per channel (the target rows are (C, P))
+        keep = [(tgt_rows[c] < _SATURATED).astype(z0.dtype)
+                for (tgt_rows, _), chans in zip(data["live_rows"], st.channels, strict=True)
+                for c in range(len(chans))]
+        x0 = _flat(F.to_scene(st.params, data["consts"], z0))
+        return compressed_warm_start(
+            lambda x: residual_blocks(st, data, jnp.split(x, sizes)), x0, z0, keep, pattern,
+            [c for chans in st.channels for c in chans], st.params, grid=grid)
     return _warm_start(lambda z: residual_of_z(st, data, z), z0, saturated_mask(st, data),
                        st.params, grid=grid)
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from ._free import FreeParam
 
-__all__ = ["ChannelPattern", "channel_pattern", "sparse_normal_equations"]
+__all__ = ["ChannelPattern", "channel_pattern", "normal_from_columns", "sparse_normal_equations"]
 
 _ALL = frozenset(range(4))
 
@@ -88,29 +88,37 @@ def sparse_normal_equations(residual_blocks: Callable, pattern: ChannelPattern,
     The compressed columns and the residual of all blocks of one size go into one (B, P,
     G + 1) array and one batched dot gives every block's Gram matrix (on XLA:CPU faster than
     a dot per block, or pixels minor: measured)."""
-    n = len(pattern.group)
-    G = pattern.n_groups
-    group = np.asarray(pattern.group, int)
-
     def normal(z, args):
         rs, lin = jax.linearize(lambda y: tuple(residual_blocks(y, args)), z)
         if len(rs) != len(block_channels):
             raise AssertionError(f"{len(rs)} residual blocks, {len(block_channels)} channels")
         Ts = jax.vmap(lin, out_axes=1)(pattern.seeds(z.dtype))   # per block (P, G)
-        grams, chans = [], []
-        for P in sorted({r_b.shape[0] for r_b in rs}):    # blocks of one size: one dot
-            ids = [b for b, r_b in enumerate(rs) if r_b.shape[0] == P]
-            X = jnp.stack([jnp.concatenate([Ts[b], rs[b][:, None]], axis=1) for b in ids])
-            grams.append(jnp.einsum("bpi,bpj->bij", X, X))   # (B, G + 1, G + 1)
-            chans += [block_channels[b] for b in ids]
-        gram = jnp.concatenate(grams)
-        # M[b, j]: block b's rows move with coordinate j; J^T J and J^T r in one gather and
-        # contraction each (static index maps, no scatters)
-        M = np.asarray([[float(ch in pattern.channels[j]) for j in range(n)] for ch in chans])
-        M = jnp.asarray(M, z.dtype)
-        sub = gram[:, group[:, None], group[None, :]]      # (B, n, n)
-        H = jnp.einsum("bij,bi,bj->ij", sub, M, M)
-        g = jnp.einsum("bi,bi->i", gram[:, group, G], M)
-        return jnp.concatenate(rs), g, H, jnp.sum(gram[:, G, G])   # r^T r from the Grams
+        g, H, rr = normal_from_columns(rs, Ts, pattern, block_channels)
+        return jnp.concatenate(rs), g, H, rr
 
     return normal
+
+
+def normal_from_columns(rs: Sequence, Ts: Sequence, pattern: ChannelPattern,
+                        block_channels: Sequence[int]):
+    """`(J^T r, J^T J, r^T r)` from each block's residual `rs[b]` (P,) and compressed columns
+    `Ts[b]` (P, G): one (B, P, G + 1) batched dot per block size for the Gram matrices, then
+    J^T J and J^T r by one gather and contraction each (static index maps, no scatters)."""
+    n = len(pattern.group)
+    G = pattern.n_groups
+    group = np.asarray(pattern.group, int)
+    dtype = rs[0].dtype
+    grams, chans = [], []
+    for P in sorted({r_b.shape[0] for r_b in rs}):    # blocks of one size: one dot
+        ids = [b for b, r_b in enumerate(rs) if r_b.shape[0] == P]
+        X = jnp.stack([jnp.concatenate([Ts[b], rs[b][:, None]], axis=1) for b in ids])
+        grams.append(jnp.einsum("bpi,bpj->bij", X, X))   # (B, G + 1, G + 1)
+        chans += [block_channels[b] for b in ids]
+    gram = jnp.concatenate(grams)
+    # M[b, j]: block b's rows move with coordinate j
+    M = jnp.asarray([[float(ch in pattern.channels[j]) for j in range(n)] for ch in chans],
+                    dtype)
+    sub = gram[:, group[:, None], group[None, :]]      # (B, n, n)
+    H = jnp.einsum("bij,bi,bj->ij", sub, M, M)
+    g = jnp.einsum("bi,bi->i", gram[:, group, G], M)
+    return g, H, jnp.sum(gram[:, G, G])   # r^T r from the Grams

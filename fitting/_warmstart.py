@@ -12,18 +12,29 @@ residual entries whose target is not saturated (`B` from forward-mode derivative
 `k_eps = 0.01`, where nothing clamps), then folded into their bounds.
 
 Shininess is not linear. When exactly one shininess is free, the solve is repeated for a grid
-of exponents (`SHININESS_GRID` and the start value) and the one with the smallest true loss
-wins ("multi-start"); `B`'s ambient/diffuse/emission columns do not depend on the exponent and
-are computed once. The warm start is kept only if its loss beats the start's.
+of exponents (`SHININESS_GRID` and the start value) and the one with the smallest loss wins
+("multi-start"); the ambient/diffuse/emission columns do not depend on the exponent and are
+computed once. The warm start is kept only if its loss beats the start's.
 
-**Measured** (benchmarks/bench_fit.py, torus-256, 2-core CPU at load 1.5-1.7, fit's terms
-path): from a moderately wrong start LM needs 6 steps to 1e-4 cold (0.011 s) and 5 with the
-warm start (0.070 s: the warm start's 8 linear solves cost more than the step they save). It
-pays off from far-off exponents: on the 32 x 32 test sphere, cold LM started at shininess 120
-(true 5) or 128 (true 3) stalls at max_steps with 20-40x relative errors, while the
-warm-started fit converges in 9 and 1 steps; on torus-256 cold LM converges from all five
-far-off starts (8-27 steps), the warm start in 1-11. `fit` uses it by default for that
-robustness; pass `warm_start=False` for speed.
+Two implementations of the same solve. `warm_start` takes `B` dense, one forward-mode
+product per colour column over all residual rows, and ranks candidates by their true loss.
+On the terms path `compressed_warm_start` takes the compressed Jacobian's Gram matrices
+instead (`fitting._sparse_jac`: channels do not mix, so ambient, diffuse and specular RGB
+are 3 products, not 9), runs only the specular products and the residual per candidate, and
+ranks candidates by their loss on the kept rows after clipping, read off the Gram
+matrices; the winner's true loss decides against the start. In the tests both give the same
+start to 1e-8 (tests/test_warm_start.py: views, masks, weights, saturated targets, soft
+raster with supersampling, partial free sets).
+
+**Measured** (benchmarks/bench_fit.py, torus-256, float64, 2-core CPU at load 1.0-1.4): the
+grid warm start costs 0.016-0.027 s (0.11 s with the dense basis), the linear one alone
+(no grid) 0.003-0.018 s. From the benchmark's moderately wrong start LM needs 6 steps to 1e-4
+cold (0.013 s) and 5 after the grid warm start (0.030 s in all): it still costs more than
+the step it saves. It pays off from far-off exponents: on the 32 x 32 test sphere, cold LM
+started at shininess 120 (true 5) or 128 (true 3) stalls at max_steps with 20-40x relative
+errors, while the warm-started fit converges in 9 and 1 steps; on torus-256 cold LM converges
+from all five far-off starts (8-27 steps), the warm start in 1-11. `fit` uses it by default
+for that robustness; pass `warm_start=False` for speed.
 """
 
 from __future__ import annotations
@@ -34,11 +45,11 @@ import numpy as np
 
 from ._free import FreeParam
 
-__all__ = ["linear_slots", "warm_start", "SHININESS_GRID"]
+__all__ = ["linear_slots", "warm_start", "compressed_warm_start", "SHININESS_GRID"]
 
 SHININESS_GRID = (1.0, 3.0, 8.0, 16.0, 32.0, 64.0, 128.0)
 _EPS = 1e-2
-_SATURATED = 1.0 - 1e-6
+SATURATED = 1.0 - 1e-6   # a target at least this bright may be clamped: not in the solve
 
 
 def linear_slots(params: tuple[FreeParam, ...]):
@@ -85,7 +96,7 @@ def warm_start(residual, z0, saturated, params: tuple[FreeParam, ...], *, grid: 
         eye = jnp.eye(cols.size, dtype=z.dtype)
         return r0, jax.vmap(lin_f, out_axes=1)(eye)
 
-    r_eps, B_other = basis(z_eps, other) if other.size else (None, None)
+    _, B_other = basis(z_eps, other) if other.size else (None, None)
 
     def solve_for(z_base):
         """Least-squares colours with the rest of `z_base` held."""
@@ -94,7 +105,9 @@ def warm_start(residual, z0, saturated, params: tuple[FreeParam, ...], *, grid: 
             B = B_spec if B_other is None else jnp.concatenate([B_other, B_spec], axis=1)
             cols = np.concatenate([other, spec]).astype(int)
         else:
-            r_e, B, cols = r_eps, B_other, other
+            # the colour columns do not depend on the exponent, the residual does (a held
+            # specular colour times x^s)
+            r_e, B, cols = residual(z_base), B_other, other
         Bm = B * keep[:, None]
         rhs = -(r_e * keep)
         # normal equations (a few columns): far cheaper than an SVD/QR of the tall B
@@ -125,3 +138,101 @@ def params_scale(params, slot):
             return p.scale
         i += p.n_local
     raise AssertionError(slot)
+
+
+def compressed_warm_start(blocks_of_x, x0, z0, keep, pattern, block_channels,
+                          params: tuple[FreeParam, ...], *, grid: bool = True):
+    """`warm_start` on the terms path's compressed Jacobian (inside a jit): the same linear
+    least-squares colours per candidate shininess, from Gram matrices instead of a dense
+    (rows x colours) basis.
+
+    `blocks_of_x(x)`: the residual blocks (`fitting._fit.residual_blocks`) of the scene-unit
+    vector `x` (here one slot per internal coordinate: colours are `z == x`, the shininess
+    `z = x / scale`); `keep`: per block, 1 on the rows whose target is not saturated, 0
+    elsewhere; `pattern`, `block_channels`: as for `fitting._sparse_jac.sparse_normal_equations`.
+
+    The ambient, diffuse and emission columns do not depend on the shininess: one forward-mode
+    product per channel-disjoint group of them, once. Per candidate exponent only the specular
+    columns (one product per group) and the residual are new; all candidates run as one
+    batch. Candidates are ranked by their loss on the kept rows after the colours are
+    clipped to [0, 1] (exact where nothing clamps: the residual is affine in the colours
+    there); the best one's true loss then decides against the start's, as in `warm_start`.
+    """
+    from ._sparse_jac import ChannelPattern, normal_from_columns
+
+    lin, spec, shin = linear_slots(params)
+    dtype = z0.dtype
+
+    def loss(x):
+        return 0.5 * sum(jnp.sum(r * r) for r in blocks_of_x(x))
+
+    if lin.size == 0:
+        return z0, jnp.zeros((), dtype)
+    other = np.setdiff1d(lin, spec).astype(int)
+    cols = np.concatenate([other, spec]).astype(int)
+
+    def colouring(slots, first):
+        group, used = [], []
+        for j in slots:
+            c = pattern.channels[j]
+            for g, u in enumerate(used):
+                if not (u & c):
+                    u |= c
+                    group.append(first + g)
+                    break
+            else:
+                used.append(set(c))
+                group.append(first + len(used) - 1)
+        return group, len(used)
+
+    g_other, n_other = colouring(other, 0)
+    g_spec, n_spec = colouring(spec, n_other)
+    sub = ChannelPattern(channels=tuple(pattern.channels[j] for j in cols),
+                         group=tuple(g_other + g_spec))
+
+    def seeds(slots, groups, n_g):
+        s = np.zeros((n_g, x0.shape[0]))
+        g0 = min(groups) if groups else 0
+        for j, g in zip(slots, groups, strict=True):
+            s[g - g0, j] = 1.0
+        return jnp.asarray(s, dtype)
+
+    x_eps = x0.at[lin].set(_EPS)  # colour fields are [0, 1] with scale 1: x == z
+
+    def columns(x, slots, groups, n_g):
+        """The residual blocks at `x` and, per block, the (P, n_g) compressed columns of
+        `slots`."""
+        rs, f_lin = jax.linearize(lambda y: tuple(blocks_of_x(y)), x)
+        if n_g == 0:
+            return rs, [jnp.zeros((r.shape[0], 0), dtype) for r in rs]
+        return rs, jax.vmap(f_lin, out_axes=1)(seeds(slots, groups, n_g))
+
+    _, T_other = columns(x_eps, other, g_other, n_other)
+
+    def solve_for(a):
+        x = x_eps if shin is None else x_eps.at[shin].set(a)
+        rs, T_spec = columns(x, spec, g_spec, n_spec)
+        rs = [r * k for r, k in zip(rs, keep, strict=True)]
+        Ts = [jnp.concatenate([to, ts], axis=1) * k[:, None]
+              for to, ts, k in zip(T_other, T_spec, keep, strict=True)]
+        g, H, rr = normal_from_columns(rs, Ts, sub, block_channels)
+        delta = jnp.linalg.pinv(H, hermitian=True) @ (-g)
+        k = jnp.clip(_EPS + delta, 0.0, 1.0)
+        d = k - _EPS
+        return k, 0.5 * (rr + 2.0 * g @ d + d @ H @ d)
+
+    a0 = x0[shin] if shin is not None else jnp.zeros((), dtype)
+    exps = [a0]
+    if grid and shin is not None:
+        exps += [jnp.asarray(a, dtype) for a in SHININESS_GRID]
+    ks, pred = jax.lax.map(solve_for, jnp.stack(exps))
+    i = jnp.argmin(jnp.where(jnp.isfinite(pred), pred, jnp.inf))
+    x_ws = x_eps.at[cols].set(ks[i])
+    if shin is not None:
+        x_ws = x_ws.at[shin].set(jnp.stack(exps)[i])
+    l_ws, l0 = loss(x_ws), loss(x0)
+    z_ws = z0.at[cols].set(ks[i])
+    if shin is not None:
+        z_ws = z_ws.at[shin].set(x_ws[shin] / params_scale(params, shin))
+    take = l_ws < l0
+    return jnp.where(take, z_ws, z0), jnp.where(take, l_ws, l0)
