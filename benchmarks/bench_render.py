@@ -9,6 +9,10 @@ Measured (median wall time of repeated calls after a warm-up call that compiles)
 - `reshade_fwd_bwd`: `jax.jit(jax.value_and_grad(loss))(material, light, fragments)`, the hot
   path of material fitting (fragments cached, passed in).
 - `fwd_bwd_vertices`: value and gradient w.r.t. the mesh vertices (`jax.value_and_grad`).
+- `terms_fwd`, `terms_fwd_bwd`: the same re-shade with the light terms cached too
+  (`shade_terms(scene, fragments, lighting_terms(...))`; value and gradient w.r.t. the
+  material under `jax.jit`): what a fit of materials alone runs (`fitting`'s terms path; its
+  residual gathers only the covered pixels and is cheaper still).
 - `peak_rss_mib`: peak resident memory (VmHWM of /proc/self/status; `ru_maxrss` would include
   the parent's memory, which Linux carries across fork + exec) of a fresh process that runs
   the configuration, beside the same for a process that only imports jax and difflight and
@@ -95,6 +99,16 @@ def run_config(cfg, parts):
             return jnp.sum(dl.shade_fragments(with_params(scene, m, li), fr) * W)
         out["reshade_fwd_bwd"] = timeit(jax.jit(jax.value_and_grad(rloss, argnums=(0, 1))),
                                         mat, light, frags)
+    if "terms_fwd" in parts or "terms_fwd_bwd" in parts:
+        eff = dl.scene_effects(scene, free=[f"material.{f}" for f in
+                                            ("ambient", "diffuse", "specular", "shininess")])
+        terms = dl.lighting_terms(scene, frags, effects=eff)
+
+        def tloss(m, fr, te):
+            s = eqx.tree_at(lambda s: s.objects[0].material, scene, m)
+            return jnp.sum(dl.shade_terms(s, fr, te, effects=eff) * W)
+        out["terms_fwd"] = timeit(lambda: dl.shade_terms(scene, frags, terms, effects=eff))
+        out["terms_fwd_bwd"] = timeit(jax.jit(jax.value_and_grad(tloss)), mat, frags, terms)
     if "fwd_bwd_vertices" in parts:
         v0 = scene.objects[0].mesh.vertices
 
@@ -105,7 +119,9 @@ def run_config(cfg, parts):
     return out
 
 
-ALL = ("fwd", "fwd_bwd_material_light", "reshade_fwd", "reshade_fwd_bwd", "fwd_bwd_vertices")
+ALL = ("fwd", "fwd_bwd_material_light", "reshade_fwd", "reshade_fwd_bwd", "fwd_bwd_vertices",
+       "terms_fwd", "terms_fwd_bwd")
+TERMS = ("terms_fwd", "terms_fwd_bwd")
 
 
 def configs(quick: bool):
@@ -116,13 +132,13 @@ def configs(quick: bool):
                             parts=ALL))
     out[-1]["memory"] = True           # soft phong 256
     out.append(dict(name="torus-256 soft phong K=4", mode="soft", shading="phong", K=4,
-                    parts=ALL[:4]))
+                    parts=ALL[:4] + TERMS))
     for mode in ("hard", "soft"):
         out.append(dict(name=f"torus-512 {mode} phong", mode=mode, shading="phong", size=512,
-                        parts=ALL[:4], memory=mode == "soft"))
+                        parts=ALL[:4] + TERMS, memory=mode == "soft"))
         out.append(dict(name=f"torus-100k-512 {mode} phong", mode=mode, shading="phong",
                         size=512, n_major=320, n_minor=160, memory=True,
-                        parts=("fwd", "reshade_fwd", "reshade_fwd_bwd")))
+                        parts=("fwd", "reshade_fwd", "reshade_fwd_bwd") + TERMS))
     if not quick:
         for nm, nn in ((24, 12), (96, 48), (320, 160)):
             for mode in ("hard", "soft"):
