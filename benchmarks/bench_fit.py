@@ -8,7 +8,8 @@ specular RGB, shininess). Error = the largest relative error of the 10.
 For each solver: compile time (apart); the error after every step against the wall time of
 that step (host clock read by the progress hook: the curves in the JSON); the solve time of
 clean runs (no progress hook, which syncs the host every step; the fastest of `--repeats`
-rounds, each running every solver in turn, in a new order each round); and the
+rounds, default 15, each running every solver in turn, in a new order each round: with 7
+the fastest LM run of a round still varied by 1.5x between runs); and the
 time to reach 1e-3 and 1e-4, estimated without the hook as the clean warm start plus the
 clean loop time pro rata of the steps needed (all steps cost the same). Adam runs with three
 learning rates and the best is compared with LM. Writes benchmarks/results/fit.json and
@@ -171,7 +172,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dtype", default="float64", choices=("float64", "float32"))
     ap.add_argument("--adam-steps", type=int, default=3000)
-    ap.add_argument("--repeats", type=int, default=7,
+    ap.add_argument("--repeats", type=int, default=15,
                     help="rounds of clean runs of every solver (the fastest counts)")
     ap.add_argument("--quick", action="store_true", help="small image, few steps (smoke run)")
     ap.add_argument("--solvers", default="lm,gn,dogleg,bfgs,adam")

@@ -41,6 +41,7 @@ from collections.abc import Callable, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 
 from difflight._tracing import count_trace
 
@@ -510,9 +511,18 @@ def solve_core(st: Structure, cfg: Config, solver, data: dict, z0):
         to_params=lambda z: _flat(F.to_scene(st.params, data["consts"], z)), progress=cfg.progress,
         loss_offset=0.5 * dead, normal_equations=ne)
     x = F.to_scene(st.params, data["consts"], y)
-    r = residual_of_z(st, data, y)
-    out = dict(z=y, x=_flat(x), steps=n, code=res._value, history=hist, param_history=phist,
-               rss=jnp.sum(r * r) + dead)
+    out = dict(z=y, x=_flat(x), steps=n, code=res._value, history=hist, param_history=phist)
+    if cfg.uncertainty or isinstance(solver, optx.OptaxMinimiser):
+        r = residual_of_z(st, data, y)
+        out["rss"] = jnp.sum(r * r) + dead
+    else:
+        # the last history entry is the loss at `y` (the accepted point), dead rows included,
+        # unless the last step was not finite (`solve_loop` then keeps the previous `y`):
+        # the residual is evaluated again only then
+        out["rss"] = jax.lax.cond(
+            (res == optx.RESULTS.nonfinite) | (n == 0),
+            lambda: jnp.sum(jnp.square(residual_of_z(st, data, y))) + dead,
+            lambda: 2.0 * hist[n - 1])
     if cfg.uncertainty:
         n_local = sum(p.n_local for p in st.params)
         zero = jnp.zeros((n_local,), y.dtype)

@@ -15,6 +15,13 @@ so its iterates are `optimistix.LevenbergMarquardt`'s to rounding (tested). With
 `optimistix.GaussNewton`, with `optimistix.DoglegDescent` and the trust region
 `optimistix.Dogleg` (`normal_gauss_newton`, `normal_dogleg`).
 
+The residual vector is not carried from step to step. optimistix's Cauchy test compares the
+residual at the new point with the one at the last accepted point entry by entry, and passes
+only where `y` also barely moved; so the test on `y` comes first, and only where it passes
+(the last step or two of a fit) are both residuals evaluated again for the test on `f`. The
+decision is optimistix's; what it saves is each step's select, copy and comparison of the
+residual vector (98,304 entries on torus-256: ~20% of a traced LM step).
+
 The normal equations come from `options["normal_equations"]`: a function
 `(y, args) -> (residual, J^T residual, J^T J, residual^T residual, aux)`. Without it they are
 formed densely from `jax.jacfwd` of `fn` (the generic case, and the reference the tests
@@ -47,8 +54,8 @@ def dense_normal_equations(fn: Callable, y: Array, args: PyTree):
     return r, J.T @ r, J.T @ J, jnp.sum(r * r), aux
 
 
-def _cauchy(rtol, atol, norm, y, y_diff, f, f_diff):
-    """optimistix's Cauchy termination: small change of both `y` and the residual."""
+def _small(rtol, atol, norm):
+    """optimistix's Cauchy test of one quantity: `norm(|d| / (atol + rtol |x|)) < 1`."""
     if norm is optx.max_norm:
         # max |d| / (atol + rtol |x|) < 1 entry by entry, without a division per residual
         # row (the same answer, 0 / 0 included: not small)
@@ -57,7 +64,7 @@ def _cauchy(rtol, atol, norm, y, y_diff, f, f_diff):
     else:
         def small(x, d):
             return norm(jnp.abs(d) / (atol + rtol * jnp.abs(x))) < 1
-    return small(y, y_diff) & small(f, f_diff)
+    return small
 
 
 class _State(eqx.Module):
@@ -65,7 +72,6 @@ class _State(eqx.Module):
     y_eval: Array
     search_state: Any
     f_info: _Info
-    residual: Array
     aux: Any
     descent_state: Any
     terminate: Bool[Array, ""]
@@ -91,33 +97,53 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         return _Info(0.5 * rr, g, hess), r, aux
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
-        info_struct, r_struct, _ = eqx.filter_eval_shape(self._normal, fn, y, args, options)
+        info_struct, _, _ = eqx.filter_eval_shape(self._normal, fn, y, args, options)
         info = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), info_struct)
         return _State(first_step=jnp.array(True), y_eval=y,
                       search_state=self.search.init(y, info_struct), f_info=info,
-                      residual=jnp.zeros(r_struct.shape, r_struct.dtype),
                       aux=jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
                                                  aux_struct),
                       descent_state=self.descent.init(y, info_struct),
                       terminate=jnp.array(False), result=optx.RESULTS.successful)
 
+    def _terminate(self, fn, args, accept, first_step, y, y_eval, rr_eval):
+        """optimistix's Cauchy test on an accepted step from `y` to `y_eval` (module docs):
+        `y` first, the residuals only where it passes. At the first step the previous
+        residual is optimistix's initial zeros; there the test can only pass when every
+        entry is below atol / (1 - rtol) (max norm), which `rr_eval` rules out cheaply."""
+        small = _small(self.rtol, self.atol, self.norm)
+        y_small = small(y_eval, y_eval - y)
+        possible = accept & y_small
+        if self.norm is optx.max_norm and self.rtol < 1:
+            r_struct = jax.eval_shape(lambda: fn(y_eval, args)[0])
+            bound = r_struct.size * (self.atol / (1.0 - self.rtol)) ** 2
+            possible = possible & (~first_step | (rr_eval <= bound))
+
+        def f_small():
+            r_new = fn(y_eval, args)[0]
+            r_old = jax.lax.cond(first_step, lambda: jnp.zeros_like(r_new),
+                                 lambda: fn(y, args)[0])
+            return small(r_new, r_new - r_old)
+
+        return possible & jax.lax.cond(possible, f_small, lambda: jnp.array(False))
+
     def step(self, fn, y, args, options, state: _State, tags):
-        info_eval, r_eval, aux_eval = self._normal(fn, state.y_eval, args, options)
+        info_eval, _, aux_eval = self._normal(fn, state.y_eval, args, options)
         step_size, accept, search_result, search_state = self.search.step(
             state.first_step, y, state.y_eval, state.f_info, info_eval, state.search_state)
+        terminate = self._terminate(fn, args, accept, state.first_step, y, state.y_eval,
+                                    2.0 * info_eval.f)
 
         def accepted(descent_state):
             descent_state = self.descent.query(state.y_eval, info_eval, descent_state)
-            terminate = _cauchy(self.rtol, self.atol, self.norm, state.y_eval,
-                                state.y_eval - y, r_eval, r_eval - state.residual)
-            return state.y_eval, info_eval, r_eval, aux_eval, descent_state, terminate
+            return state.y_eval, info_eval, aux_eval, descent_state
 
         def rejected(descent_state):
-            return y, state.f_info, state.residual, state.aux, descent_state, jnp.array(False)
+            return y, state.f_info, state.aux, descent_state
 
-        # both branches, then a select: a `lax.cond` here made XLA:CPU copy the residual
-        # vector in and out of its branches (three copies a step)
-        y, info, r, aux, descent_state, terminate = jax.tree_util.tree_map(
+        # both branches, then a select (no residual vector in either: a `lax.cond` made
+        # XLA:CPU copy the operands in and out of its branches)
+        y, info, aux, descent_state = jax.tree_util.tree_map(
             lambda a, b: jnp.where(accept, a, b), accepted(state.descent_state),
             rejected(state.descent_state))
         y_descent, descent_result = self.descent.step(step_size, descent_state)
@@ -126,7 +152,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         prev_aux = jax.tree_util.tree_map(lambda a, b: jnp.where(state.first_step, a, b), aux,
                                           state.aux)
         new = _State(first_step=jnp.array(False), y_eval=y + y_descent,
-                     search_state=search_state, f_info=info, residual=r, aux=aux,
+                     search_state=search_state, f_info=info, aux=aux,
                      descent_state=descent_state, terminate=terminate, result=result)
         return y, new, prev_aux
 

@@ -123,8 +123,9 @@ def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
     Least-squares solvers see the residual vector, minimisers `0.5 * sum(r^2)`.
     `max_steps` may be traced; `history` (static, >= max_steps) sizes the history buffers.
     Returns `(y, steps, result, loss_history, param_history)`; entry k of the histories is the
-    loss (and `to_params(y)`) at the point step k + 1 evaluated (the accepted point for LM,
-    GN, Dogleg, BFGS). Unused entries are NaN. `loss_offset` (constant residual rows left
+    loss and `to_params(y)` of the point step k + 1 returns (the last accepted point for LM,
+    GN, Dogleg, BFGS; for Adam the point the step started from, whose loss its step
+    computes). Unused entries are NaN. `loss_offset` (constant residual rows left
     out of `residual_fn`, as 0.5 * their sum of squares) is added to the history and to what
     the progress hook sees, not to what the solver sees. `normal_equations(y, args) -> (r,
     J^T r, J^T J, r^T r)` is handed to solvers that take it (`NormalLevenbergMarquardt`).
@@ -164,6 +165,10 @@ def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
         y, n, dyn, _, _, hist, phist = carry
         st = eqx.combine(static_state, dyn)
         new_y, new_st, loss = solver.step(fn, y, args, options, st, tags)
+        if not loss_at_input and hasattr(new_st, "aux"):
+            # optimistix's steps return the aux (here the loss) of their input point; their
+            # state holds the one of the point they return
+            loss = new_st.aux
         term, res = solver.terminate(fn, new_y, args, options, new_st, tags)
         finite = _allfinite(new_y)
         res = optx.RESULTS.where(finite, res, optx.RESULTS.nonfinite)

@@ -165,3 +165,32 @@ def test_dead_rows_with_views_masks_weights_and_a_backend_without_channels():
     c = fitting.fit(start, targets, backend=split, warm_start=False, rms_tol=None, **kw)
     assert c.terms_path and c.steps == a.steps
     np.testing.assert_allclose(c.history, a.history, rtol=1e-12)
+
+
+@pytest.mark.parametrize("solver,terms", [("lm", True), ("lm", False), ("gn", True),
+                                          ("bfgs", True), ("adam", True)])
+def test_history_and_rms_are_the_render_s(solver, terms):
+    """Each history entry is the loss of the parameters beside it (a render of them), and with
+    `uncertainty=False` the final loss is read off the history (no residual after the loop;
+    Adam, whose steps return the loss of the point they start from, evaluates it): the RMS
+    equals the one with uncertainty, and the one of a render of the fitted scene."""
+    truth = sphere_scene(PLASTIC, n=16)
+    target = np.array(dl.render(truth))
+    target[..., :3] += 0.01                 # a non-zero final residual, the dead rows too
+    kw = dict(solver=solver, warm_start=False, rms_tol=None, max_steps=30,
+              backend=None if terms else NO_TERMS)
+    a = fitting.fit(with_material(truth, WRONG), target, uncertainty=False, **kw)
+    b = fitting.fit(with_material(truth, WRONG), target, uncertainty=True, **kw)
+    assert a.terms_path == terms and a.steps == b.steps
+    np.testing.assert_allclose(a.rms, b.rms, rtol=1e-9)
+    img = np.asarray(dl.render(a.scene))[..., :3]
+    want = np.sqrt(np.mean((img - target[..., :3]) ** 2))
+    np.testing.assert_allclose(a.rms, want, rtol=1e-6)
+    assert a.rms > 0.005
+    for k in sorted({0, 1, a.steps // 2, a.steps - 1}):
+        row = a.param_history[k]
+        m = dl.Material(ambient=(*row[0:3], 1.0), diffuse=(*row[3:6], 1.0),
+                        specular=(*row[6:9], 1.0), shininess=float(row[9]))
+        img = np.asarray(dl.render(with_material(truth, m)))[..., :3]
+        np.testing.assert_allclose(a.history[k], 0.5 * np.sum((img - target[..., :3]) ** 2),
+                                   rtol=1e-8, err_msg=f"step {k + 1}")

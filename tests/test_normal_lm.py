@@ -67,6 +67,27 @@ def test_dense_normal_equations_take_optimistix_steps(name):
     np.testing.assert_allclose(np.sort(np.asarray(ya)[[1, 3]]), [0.2, 1.3], rtol=1e-8)
 
 
+@pytest.mark.parametrize("norm", [optx.max_norm, optx.rms_norm], ids=["max", "rms"])
+@pytest.mark.parametrize("at_solution", [False, True], ids=["wrong start", "zero residual"])
+def test_termination_is_optimistix_s(norm, at_solution):
+    """The residual-change test runs only where `y` barely moved (`_normal_lm` docs); the
+    steps, and the step at which each stops, are optimistix's, from a wrong start and from
+    the exact solution (where the first step's test is against optimistix's initial zeros)."""
+    t = jnp.linspace(0.0, 4.0, 200)
+    obs = 2.0 * jnp.exp(-1.3 * t) + 0.5 * jnp.exp(-0.2 * t)
+    y0 = jnp.array([2.0, 1.3, 0.5, 0.2]) if at_solution else jnp.array([1.0, 3.0, 1.0, 0.05])
+    ours = NormalLevenbergMarquardt(rtol=1e-10, atol=1e-10, norm=norm)
+    ref = optx.LevenbergMarquardt(rtol=1e-10, atol=1e-10, norm=norm,
+                                  linear_solver=lx.Normal(lx.Cholesky()))
+    ya, na, ra, ha, _ = _run(ours, y0, (t, obs))
+    yb, nb, rb, hb, _ = _run(ref, y0, (t, obs))
+    assert int(ra._value) == int(rb._value) == int(optx.RESULTS.successful._value)
+    assert int(na) == int(nb)
+    assert (int(na) <= 2) if at_solution else (int(na) > 4)
+    np.testing.assert_allclose(np.asarray(ha)[:int(na)], np.asarray(hb)[:int(nb)], rtol=1e-7,
+                               atol=1e-14)
+
+
 def test_channel_pattern():
     scene = sphere_scene(PLASTIC, n=8)
     p = channel_pattern(parse_free(scene, None))
