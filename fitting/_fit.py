@@ -24,7 +24,8 @@ their constant sum of squares is added to the reported loss, RMS and history). T
 torus-256 (benchmarks/bench_fit.py, 10 material numbers, float64, 2-core CPU): LM to 1e-4
 0.69 -> 0.15 s (terms path; steps of ~25 ms: the materialised 98,304 x 10 Jacobian) -> 0.033 s
 (compressed normal equations; steps of ~5 ms) -> 0.011-0.016 s (channel-major rows, the
-constant rows summed in `prepare`; steps of ~1.5-2.5 ms), Adam ~5 -> ~2 -> 1.0-1.7 ms per step.
+constant rows summed in `prepare`; steps of ~1.5-2.5 ms), Adam ~5 -> ~2 -> 1.0-1.7 ms per step;
+on a quieter machine (2026-12-16) LM to 1e-4 0.0043 s, steps of 0.52 ms, Adam's 0.41-0.44.
 
 **Views.** Each target has a scene: `views[t]` is a `Scene` (the free values are written into
 it at the same paths, everything else is its own: camera, lights, size) or a function
@@ -325,6 +326,9 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
             _dead_rss(f, lv, tg, w, bg)
             for f, lv, tg, w, bg in zip(frags, lives, tgts, wts, backgrounds, strict=True)),
             dtype)
+    # JAX dispatches asynchronously: wait for the visibility, terms and rows here, so their
+    # time is the preparation's and not charged to the warm start or the solve that follow
+    data = jax.block_until_ready(data)
     return Problem(structure=structure, data=data, z0=z0, x0=x0, m=m,
                    prepare_time=time.perf_counter() - t_start)
 

@@ -56,16 +56,18 @@ def compiled(name: str, fun: Callable, tree) -> tuple[Callable, float]:
     if hit is not None:
         return hit, 0.0
 
-    def run(d):
-        return fun(eqx.combine(d, stat))
+    def run(leaves):
+        return fun(eqx.combine(jtu.tree_unflatten(dyn_def, leaves), stat))
 
     t0 = time.perf_counter()
-    exe = jax.jit(run).lower(dyn).compile()
+    exe = jax.jit(run).lower(dyn_leaves).compile()
     seconds = time.perf_counter() - t0
 
     def call(tree_now):
-        d = eqx.filter(tree_now, eqx.is_array)
-        return exe(d)
+        # the executable takes the array leaves as a flat list (`tree_now` has the structure
+        # of `tree`: the cache key says so): ~0.2 ms less per call than filtering the tree
+        # and handing over the nested pytree (64 leaves in equinox modules on torus-256)
+        return exe([x for x in jtu.tree_leaves(tree_now) if eqx.is_array(x)])
 
     _CACHE[key] = call
     return call, seconds

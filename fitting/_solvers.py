@@ -12,7 +12,7 @@ LM, GN and Dogleg solve their linear steps through the normal equations (`normal
 On `fit`'s terms path (only materials free) the names "lm", "gn", "dogleg" run the same
 optimistix descent and search on normal equations assembled from a compressed Jacobian
 (`on_normal_equations`, `fitting._normal_lm`): the same iterates, steps ~10x cheaper than
-with the materialised Jacobian (~25 -> 1.5-2.5 ms on torus-256).
+with the materialised Jacobian (~25 -> 1.5-2.5 ms on torus-256; 0.52 ms on a quieter machine).
 
 Any `optimistix.AbstractLeastSquaresSolver` or `AbstractMinimiser` instance is accepted too.
 Solvers are cached per (name, rtol, atol, learning_rate) so repeated fits reuse one compiled

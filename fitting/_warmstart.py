@@ -28,8 +28,9 @@ raster with supersampling, partial free sets).
 
 **Measured** (benchmarks/bench_fit.py, torus-256, float64, 2-core CPU at load 1.0-1.4): the
 grid warm start costs 0.016-0.027 s (0.11 s with the dense basis), the linear one alone
-(no grid) 0.003-0.018 s. From the benchmark's moderately wrong start LM needs 6 steps to 1e-4
-cold (0.013 s) and 5 after the grid warm start (0.030 s in all): it still costs more than
+(no grid) 0.003-0.018 s; on a quieter machine 0.011 s and 0.003 s. From the benchmark's
+moderately wrong start LM needs 6 steps to 1e-4 cold (0.013 s; 0.0043 s on the quieter
+machine) and 5 after the grid warm start (0.030 s in all; 0.015 s): it still costs more than
 the step it saves. It pays off from far-off exponents: on the 32 x 32 test sphere, cold LM
 started at shininess 120 (true 5) or 128 (true 3) stalls at max_steps with 20-40x relative
 errors, while the warm-started fit converges in 9 and 1 steps; on torus-256 cold LM converges
