@@ -8,6 +8,8 @@ Measured (median wall time of repeated calls after a warm-up call that compiles)
 - `reshade_fwd`: `shade_fragments(scene, fragments)` on cached visibility.
 - `reshade_fwd_bwd`: `jax.jit(jax.value_and_grad(loss))(material, light, fragments)`, the hot
   path of material fitting (fragments cached, passed in).
+- `fwd_bwd_jit`: the same value and gradient as `fwd_bwd_material_light` under `jax.jit`, the
+  scene's binning plan and slots taken outside it (`difflight.plan_for_jit`, headroom 1.25).
 - `fwd_bwd_vertices`: value and gradient w.r.t. the mesh vertices (`jax.value_and_grad`).
 - `terms_fwd`, `terms_fwd_bwd`: the same re-shade with the light terms cached too
   (`shade_terms(scene, fragments, lighting_terms(...))`; value and gradient w.r.t. the
@@ -92,6 +94,13 @@ def run_config(cfg, parts):
             return jnp.sum(dl.render(with_params(scene, m, li)) * W)
         out["fwd_bwd_material_light"] = timeit(jax.value_and_grad(loss, argnums=(0, 1)),
                                                mat, light)
+    if "fwd_bwd_jit" in parts:
+        planned = dl.plan_for_jit(scene)
+
+        def jloss(m, li):
+            return jnp.sum(dl.render(with_params(planned, m, li)) * W)
+        out["fwd_bwd_jit"] = timeit(jax.jit(jax.value_and_grad(jloss, argnums=(0, 1))),
+                                    mat, light)
     if "reshade_fwd" in parts:
         out["reshade_fwd"] = timeit(dl.shade_fragments, scene, frags)
     if "reshade_fwd_bwd" in parts:
@@ -120,7 +129,7 @@ def run_config(cfg, parts):
 
 
 ALL = ("fwd", "fwd_bwd_material_light", "reshade_fwd", "reshade_fwd_bwd", "fwd_bwd_vertices",
-       "terms_fwd", "terms_fwd_bwd")
+       "terms_fwd", "terms_fwd_bwd", "fwd_bwd_jit")
 TERMS = ("terms_fwd", "terms_fwd_bwd")
 
 
@@ -132,7 +141,7 @@ def configs(quick: bool):
                             parts=ALL))
     out[-1]["memory"] = True           # soft phong 256
     out.append(dict(name="torus-256 soft phong K=4", mode="soft", shading="phong", K=4,
-                    parts=ALL[:4] + TERMS))
+                    parts=ALL[:4] + TERMS + ("fwd_bwd_jit",)))
     for mode in ("hard", "soft"):
         out.append(dict(name=f"torus-512 {mode} phong", mode=mode, shading="phong", size=512,
                         parts=ALL[:4] + TERMS, memory=mode == "soft"))

@@ -47,6 +47,7 @@ from ._primitives import torus as torus
 from ._primitives import uv_sphere as uv_sphere
 from ._raster import Fragments as Fragments
 from ._raster import RasterPlan as RasterPlan
+from ._raster import plan_for_jit as plan_for_jit
 from ._raster import raster_plan as raster_plan
 from ._render import lighting_terms as lighting_terms
 from ._render import rasterize as rasterize

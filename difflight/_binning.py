@@ -185,6 +185,16 @@ def _work(plan: RasterPlan, tile_pixels: int) -> int:
     return sum(n * (hi - lo) for lo, hi, n in plan.phases) * tile_pixels
 
 
+def phase_overflow(plan: RasterPlan, counts):
+    """Traced: True where the per-tile face `counts` need more than the plan's scan phases
+    give (a tile with more faces than the last phase scans, or more tiles above a phase's
+    first round than it holds); `_sufficient`'s test, on device."""
+    over = jnp.max(counts, initial=0) > plan.phases[-1][1]
+    for lo, _, n in plan.phases:
+        over = over | (jnp.sum(counts > lo) > n)
+    return over
+
+
 def _sufficient(plan: RasterPlan, total: int, counts: np.ndarray) -> bool:
     """True when `plan` can bin geometry with these pair and per-tile face counts."""
     most = int(counts.max(initial=0))
@@ -204,9 +214,9 @@ def raster_plan(scene) -> RasterPlan:
     and costs at most 4x the work of a fresh one, so moving geometry (a fit of vertices or
     camera) rarely recompiles. Inside a user's `jit` (traced geometry):
     `RasterSettings.faces_per_tile` / `tile_pairs` if set, else at most 256 faces per tile and
-    4 tiles per face, all tiles in one phase; exceeding them raises at run time. To be exact
-    inside `jit`, take `difflight.raster_plan(scene)` outside it and set those two fields
-    (with headroom).
+    4 tiles per face, all tiles in one phase; exceeding them raises at run time. To bin
+    inside `jit` as outside it (the same scan phases and slots, less work than the fallback),
+    use the scene `difflight.plan_for_jit(scene)` returns (`RasterSettings.plan` / `slots`).
     """
     scene = geometry(scene)
     r = scene.raster
@@ -229,6 +239,9 @@ def raster_plan(scene) -> RasterPlan:
             _PLAN_CACHE.pop(next(iter(_PLAN_CACHE)))
         _PLAN_CACHE[key] = fresh
         return fresh
+    if r.plan is not None:         # a plan taken outside jit (`plan_for_jit`), checked at run time
+        return RasterPlan(faces_per_tile=r.plan.faces_per_tile, pairs=r.plan.pairs, exact=False,
+                          phases=r.plan.phases)
     fpt = r.faces_per_tile or min(_pow2(n_faces), _FALLBACK_FACES_PER_TILE)
     pairs = r.tile_pairs or _pow2(_FALLBACK_PAIRS_PER_FACE * n_faces + n_tiles)
     return RasterPlan(faces_per_tile=int(fpt), pairs=int(pairs), exact=False,

@@ -48,16 +48,17 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._binning import RasterPlan, _structure_key, bin_faces, margin, raster_plan
+from ._binning import RasterPlan, _structure_key, bin_faces, margin, phase_overflow, raster_plan
 from ._candidates import edge_table, n_candidates, tile_candidates
-from ._compact import capacity, scatter, select
+from ._compact import _round_up, capacity, scatter, select
 from ._numerics import safe_divide
 from ._tracing import count_trace
 from ._window import clip_vertices, face_setup, geometry, signed_area2
 
-__all__ = ["Fragments", "rasterize", "raster_plan", "RasterPlan", "n_candidates",
+__all__ = ["Fragments", "rasterize", "raster_plan", "RasterPlan", "plan_for_jit", "n_candidates",
            "BACKGROUND_DEPTH", "visibility"]
 
 BACKGROUND_DEPTH = 1e-3  # SoftRas' eps: the normalised inverse depth given to the background
@@ -213,10 +214,10 @@ def visibility(scene, plan: RasterPlan) -> Int[Array, "HS WS K"]:
     face = tile_candidates(scene, edge_table(fs), tile_faces, counts, plan, grid, m)
     if not plan.exact:
         face = eqx.error_if(
-            face, overflow,
-            "rasterize: a screen tile has more faces than RasterSettings.faces_per_tile / "
-            "tile_pairs allow inside jit; set them from difflight.raster_plan(scene) taken "
-            "outside jit (with headroom)")
+            face, overflow | phase_overflow(plan, counts),
+            "rasterize: inside jit the geometry needs more binning room than RasterSettings "
+            "gives (faces_per_tile / tile_pairs / plan); take difflight.plan_for_jit(scene) "
+            "outside jit again, with more headroom")
     return face
 
 
@@ -252,4 +253,51 @@ def rasterize(scene) -> Fragments:
     geo = geometry(scene)
     face = visibility(_stopped(geo), raster_plan(geo))
     n_slots = capacity(face, ("interpolate", _structure_key(geo)))
+    if n_slots is None and geo.raster.slots is not None:     # inside jit, given a capacity
+        n_slots = min(geo.raster.slots, face.size)
+        face = eqx.error_if(
+            face, jnp.count_nonzero(face >= 0) > n_slots,
+            "rasterize: inside jit more candidate slots are filled than RasterSettings.slots; "
+            "take difflight.plan_for_jit(scene) outside jit again, with more headroom")
     return _interpolate(geo, face, n_slots)
+
+
+def plan_for_jit(scene, headroom: float = 1.25):
+    """`scene` with the binning plan and slot count of its concrete geometry in
+    `RasterSettings.plan` / `slots`, so `rasterize` and `render` inside a user's `jit` bin,
+    scan and interpolate as they do outside it (the fallback scans every tile for the
+    largest face count and interpolates every slot: soft Phong on torus-256 1.7x the time).
+    Measured there (benchmarks/bench_render.py): hard Phong forward+backward under `jit` 6.4 ms
+    against 22.6 eager; soft Phong 77 against 60 eager (the headroom's extra work and one
+    large program), so for soft mode outside `jit` can be the faster choice.
+
+    Call it outside `jit`. `headroom` (>= 1) scales the tiles of each scan phase and the slots,
+    so geometry that moves a little (a fit of vertices or camera) still fits; geometry that
+    outgrows the plan raises at run time, naming this function. Only the static sizes are
+    stored: the scene's values stay as they are (traced ones may differ).
+    """
+    import dataclasses
+
+    if not headroom >= 1.0:
+        raise ValueError(f"plan_for_jit: headroom = {headroom!r} must be >= 1")
+    geo = geometry(scene)
+    plan = raster_plan(geo)
+    if not plan.exact:
+        raise ValueError("plan_for_jit: the scene's geometry is traced; call it outside jit "
+                         "on a concrete scene")
+    face = np.asarray(visibility(_stopped(geo), plan))
+    n_tiles = max(n for _, _, n in plan.phases)
+    q = max(1, n_tiles // 32)
+    total_tiles = _n_tiles(geo)
+    phases = tuple((lo, hi, min(total_tiles, -(-int(np.ceil(n * headroom)) // q) * q))
+                   for lo, hi, n in plan.phases)
+    slots = min(face.size, _round_up(int(np.ceil(np.count_nonzero(face >= 0) * headroom))))
+    r = dataclasses.replace(scene.raster, plan=RasterPlan(
+        faces_per_tile=plan.faces_per_tile, pairs=plan.pairs, exact=False, phases=phases),
+        slots=slots)
+    return dataclasses.replace(scene, raster=r)
+
+
+def _n_tiles(scene) -> int:
+    r = scene.raster
+    return -(-scene.width * r.samples // r.tile) * -(-scene.height * r.samples // r.tile)

@@ -8,7 +8,7 @@ light spaces) is static, so it decides the compiled program.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
+from typing import Any, Literal
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -78,6 +78,11 @@ class RasterSettings(eqx.Module):
     - `faces_per_tile`, `tile_pairs`: static binning capacities (faces kept per tile, (tile,
       face) pairs). None (default): exact from the concrete geometry, or a fallback inside a
       user's `jit`; see `difflight.raster_plan`.
+    - `plan`, `slots`: only read inside a user's `jit` (traced geometry): the whole binning
+      plan (a `difflight.RasterPlan`: capacities and scan phases) and the number of candidate
+      slots to interpolate, as `difflight.plan_for_jit(scene)` takes them from the concrete
+      scene. Without them `jit` uses the fallback (one scan phase, every slot), which is
+      correct but does more work. Geometry that outgrows them raises at run time.
     """
 
     mode: Literal["soft", "hard"] = eqx.field(default="soft", static=True)
@@ -90,6 +95,8 @@ class RasterSettings(eqx.Module):
     tile: int = eqx.field(default=8, static=True)
     faces_per_tile: int | None = eqx.field(default=None, static=True)
     tile_pairs: int | None = eqx.field(default=None, static=True)
+    plan: Any = eqx.field(default=None, static=True)
+    slots: int | None = eqx.field(default=None, static=True)
 
     def __check_init__(self):
         _one_of("RasterSettings", "mode", self.mode, ("soft", "hard"))
@@ -101,10 +108,14 @@ class RasterSettings(eqx.Module):
             v = getattr(self, f)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"RasterSettings.{f} = {v!r} must be a positive integer")
-        for f in ("faces_per_tile", "tile_pairs"):
+        for f in ("faces_per_tile", "tile_pairs", "slots"):
             v = getattr(self, f)
             if v is not None and (not isinstance(v, int) or v < 1):
                 raise ValueError(f"RasterSettings.{f} = {v!r} must be None or a positive integer")
+        if self.plan is not None and not all(
+                hasattr(self.plan, a) for a in ("faces_per_tile", "pairs", "phases")):
+            raise ValueError(f"RasterSettings.plan = {self.plan!r} must be None or a "
+                             "difflight.RasterPlan (from difflight.plan_for_jit or raster_plan)")
 
 
 def _lights(x):

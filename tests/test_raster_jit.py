@@ -1,0 +1,95 @@
+"""Rasterising inside a user's `jit` with the plan of the concrete scene (`plan_for_jit`): the
+same images and gradients as outside `jit`, and a clear error when geometry outgrows it."""
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import difflight as dl
+
+LIGHT = dl.Light.point((0.5, -1.0, 3.0), diffuse=(1.0, 1.0, 1.0, 1.0),
+                       specular=(1.0, 1.0, 1.0, 1.0))
+MAT = dl.Material(diffuse=(0.6, 0.5, 0.4, 1.0), specular=(0.4, 0.4, 0.4, 1.0), shininess=10.0)
+
+
+def torus_scene(mode, shading, eye=(0.3, -3.0, 2.5), size=32):
+    # eye off the torus' mirror plane: from (0, -3, 2.5) one vertex's gradient differed by 1.5%
+    # between this suite's quick-compiled whole-program jit and the eager path (or either
+    # compile flag alone), jit fallback plan included: a tie the last bits decide
+    cam = dl.Camera.look_at(eye, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    return dl.Scene(objects=[dl.Object(dl.torus(1.0, 0.4, 24, 12), material=MAT,
+                                       shading=shading)],
+                    lights=[LIGHT], camera=cam, width=size, height=size,
+                    background=(0.2, 0.3, 0.4, 0.0),
+                    raster=dl.RasterSettings(mode=mode, sigma=1.0, gamma=1e-2, candidates=4))
+
+
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+@pytest.mark.parametrize("shading", ["gouraud", "phong"])
+def test_jit_with_the_plan_renders_and_differentiates_as_outside(mode, shading):
+    scene = torus_scene(mode, shading)
+    planned = dl.plan_for_jit(scene)
+    r = planned.raster
+    assert r.plan is not None and r.slots is not None and not r.plan.exact
+    eager_plan = dl.raster_plan(scene)
+    assert r.plan.faces_per_tile == eager_plan.faces_per_tile
+    assert [p[:2] for p in r.plan.phases] == [p[:2] for p in eager_plan.phases]
+    filled = int(np.count_nonzero(np.asarray(dl.rasterize(scene).face) >= 0))
+    assert filled <= r.slots <= scene.width * scene.height * scene.raster.candidates
+    want = np.asarray(dl.render(scene))
+    np.testing.assert_array_equal(np.asarray(dl.render(planned)), want)  # eager: plan unread
+    np.testing.assert_allclose(np.asarray(jax.jit(dl.render)(planned)), want, atol=1e-12)
+
+    W = jnp.asarray(np.random.default_rng(0).uniform(0.5, 1.5, want.shape))
+
+    def loss(verts, mat, light, sc):
+        sc = eqx.tree_at(lambda s: s.objects[0].mesh.vertices, sc, verts)
+        sc = eqx.tree_at(lambda s: s.objects[0].material, sc, mat)
+        sc = eqx.tree_at(lambda s: s.lights[0], sc, light)
+        return jnp.sum(dl.render(sc) * W)
+
+    args = (scene.objects[0].mesh.vertices, scene.objects[0].material, scene.lights[0])
+    va, ga = jax.value_and_grad(loss, argnums=(0, 1, 2))(*args, scene)
+    vb, gb = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2)))(*args, planned)
+    np.testing.assert_allclose(float(vb), float(va), rtol=1e-12)
+    for a, b in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb), strict=True):
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-9, atol=1e-9)
+    assert np.abs(np.asarray(ga[0])).max() > 0        # the vertices (traced geometry) move it
+
+
+def test_geometry_that_outgrows_the_plan_raises_naming_the_fix():
+    far = torus_scene("soft", "phong", eye=(0.0, -6.0, 5.0))
+    planned = dl.plan_for_jit(far, headroom=1.0)
+    near_cam = dl.Camera.look_at((0.0, -2.2, 1.6), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+
+    @jax.jit
+    def render_from(cam):
+        return dl.render(dataclasses.replace(planned, camera=cam))
+
+    # the far plan still fits the far camera inside jit
+    np.testing.assert_allclose(np.asarray(render_from(far.camera)), np.asarray(dl.render(far)),
+                               atol=1e-12)
+    with pytest.raises(Exception, match="plan_for_jit"):
+        jax.block_until_ready(render_from(near_cam))
+
+
+def test_too_few_slots_raise_naming_the_fix():
+    scene = dl.plan_for_jit(torus_scene("soft", "gouraud"))
+    small = dataclasses.replace(scene, raster=dataclasses.replace(scene.raster, slots=16))
+    with pytest.raises(Exception, match="RasterSettings.slots"):
+        jax.block_until_ready(jax.jit(dl.render)(small))
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="slots"):
+        dl.RasterSettings(slots=0)
+    with pytest.raises(ValueError, match="RasterPlan"):
+        dl.RasterSettings(plan="plan")
+    with pytest.raises(ValueError, match="headroom"):
+        dl.plan_for_jit(torus_scene("hard", "flat"), headroom=0.5)
+    with pytest.raises(ValueError, match="outside jit"):
+        jax.jit(lambda s: dl.plan_for_jit(s).width)(torus_scene("hard", "flat"))
