@@ -45,6 +45,8 @@ The data path (all in window coordinates of the *supersampled* raster, `WS = W *
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -276,8 +278,6 @@ def plan_for_jit(scene, headroom: float = 1.25):
     outgrows the plan raises at run time, naming this function. Only the static sizes are
     stored: the scene's values stay as they are (traced ones may differ).
     """
-    import dataclasses
-
     if not headroom >= 1.0:
         raise ValueError(f"plan_for_jit: headroom = {headroom!r} must be >= 1")
     geo = geometry(scene)
@@ -286,9 +286,8 @@ def plan_for_jit(scene, headroom: float = 1.25):
         raise ValueError("plan_for_jit: the scene's geometry is traced; call it outside jit "
                          "on a concrete scene")
     face = np.asarray(visibility(_stopped(geo), plan))
-    n_tiles = max(n for _, _, n in plan.phases)
-    q = max(1, n_tiles // 32)
     total_tiles = _n_tiles(geo)
+    q = max(1, total_tiles // 32)        # `_binning._phases`' rounding of the tile counts
     phases = tuple((lo, hi, min(total_tiles, -(-int(np.ceil(n * headroom)) // q) * q))
                    for lo, hi, n in plan.phases)
     slots = min(face.size, _round_up(int(np.ceil(np.count_nonzero(face >= 0) * headroom))))
