@@ -516,7 +516,7 @@ def solve_core(st: Structure, cfg: Config, solver, data: dict, z0):
         loss_offset=0.5 * dead, normal_equations=ne)
     x = F.to_scene(st.params, data["consts"], y)
     out = dict(z=y, x=_flat(x), steps=n, code=res._value, history=hist, param_history=phist)
-    if cfg.uncertainty or isinstance(solver, optx.OptaxMinimiser):
+    if cfg.uncertainty or not _history_ends_at_y(solver):
         r = residual_of_z(st, data, y)
         out["rss"] = jnp.sum(r * r) + dead
     else:
@@ -541,6 +541,15 @@ def solve_core(st: Structure, cfg: Config, solver, data: dict, z0):
         out["rss_live"] = jnp.sum(jnp.where(live, r * r, 0.0))
         out["G"] = jax.jacfwd(lambda d: _flat(F.local_to_scene(st.params, x, d)))(zero)
     return out
+
+
+def _history_ends_at_y(solver) -> bool:
+    """True for the solvers whose state keeps the loss of the point each step returns, so that
+    `solve_loop`'s last history entry is the loss at the solution (optimistix's Gauss-Newton
+    family and quasi-Newton minimisers, `NormalLevenbergMarquardt`); not for optax minimisers
+    (their steps compute the loss of the point they start from) or solvers of other kinds."""
+    return isinstance(solver, (NormalLevenbergMarquardt, optx.AbstractGaussNewton,
+                               optx.AbstractQuasiNewton))
 
 
 def warm_program(tree):

@@ -8,6 +8,7 @@ import dataclasses
 
 import equinox as eqx
 import numpy as np
+import optimistix as optx
 import pytest
 from fit_scenes import PLASTIC, WRONG, sphere_scene, with_material
 
@@ -167,8 +168,10 @@ def test_dead_rows_with_views_masks_weights_and_a_backend_without_channels():
     np.testing.assert_allclose(c.history, a.history, rtol=1e-12)
 
 
-@pytest.mark.parametrize("solver,terms", [("lm", True), ("lm", False), ("gn", True),
-                                          ("bfgs", True), ("adam", True)])
+@pytest.mark.parametrize("solver,terms", [
+    ("lm", True), ("lm", False), ("gn", True), ("bfgs", True), ("adam", True),
+    (optx.NonlinearCG(rtol=1e-8, atol=1e-8), True),      # a solver `fit` has no name for
+    (optx.GradientDescent(learning_rate=1e-3, rtol=1e-8, atol=1e-8), True)])
 def test_history_and_rms_are_the_render_s(solver, terms):
     """Each history entry is the loss of the parameters beside it (a render of them), and with
     `uncertainty=False` the final loss is read off the history (no residual after the loop;
