@@ -132,6 +132,27 @@ def _plan_counts(ns, dtype) -> tuple[int, np.ndarray]:
     return int(np.sum(nx * ny)), per_tile.reshape(-1)
 
 
+def tile_count(scene) -> int:
+    """The number of `T x T` screen tiles of the (supersampled) raster."""
+    r = scene.raster
+    return -(-scene.width * r.samples // r.tile) * -(-scene.height * r.samples // r.tile)
+
+
+def _phase_tiles(n: int, n_tiles: int) -> int:
+    """`n` tiles of a scan phase rounded up to a multiple of `n_tiles / 32` (small changes
+    reuse the program), at most all of them."""
+    q = max(1, n_tiles // 32)
+    return min(n_tiles, -(-int(n) // q) * q)
+
+
+def with_headroom(plan: RasterPlan, n_tiles: int, headroom: float) -> RasterPlan:
+    """`plan` for use inside `jit` (checked at run time, `exact=False`) with the tiles of each
+    scan phase scaled by `headroom` and rounded as `_phases` rounds them."""
+    return RasterPlan(faces_per_tile=plan.faces_per_tile, pairs=plan.pairs, exact=False,
+                      phases=tuple((lo, hi, _phase_tiles(math.ceil(n * headroom), n_tiles))
+                                   for lo, hi, n in plan.phases))
+
+
 def _phases(counts: np.ndarray, M: int, n_tiles: int, tile_pixels: int
             ) -> tuple[tuple[int, int, int], ...]:
     """Scan phases `(first round, end round, tiles)` over tiles sorted by face count.
@@ -143,7 +164,6 @@ def _phases(counts: np.ndarray, M: int, n_tiles: int, tile_pixels: int
     is one more loop to compile, so neighbouring phases are merged while that adds less than
     15% of the work (or the scan is small anyway), and there are at most `_MAX_PHASES`.
     """
-    q = max(1, n_tiles // 32)
     bounds = [0]
     while bounds[-1] < M:
         bounds.append(min(M, max(8, 2 * bounds[-1])))
@@ -152,7 +172,7 @@ def _phases(counts: np.ndarray, M: int, n_tiles: int, tile_pixels: int
         n = int(np.sum(counts > lo))
         if n == 0:
             break
-        ph.append([lo, hi, min(n_tiles, -(-n // q) * q)])
+        ph.append([lo, hi, _phase_tiles(n, n_tiles)])
     if not ph:
         return ((0, 1, 1),)
 
@@ -221,7 +241,7 @@ def raster_plan(scene) -> RasterPlan:
     scene = geometry(scene)
     r = scene.raster
     n_faces = sum(o.faces.shape[0] for o in scene.objects)
-    n_tiles = -(-scene.width * r.samples // r.tile) * -(-scene.height * r.samples // r.tile)
+    n_tiles = tile_count(scene)
     tile_pixels = r.tile * r.tile
     ns = _numpy_scene(scene)
     if ns is not None:
@@ -240,8 +260,7 @@ def raster_plan(scene) -> RasterPlan:
         _PLAN_CACHE[key] = fresh
         return fresh
     if r.plan is not None:         # a plan taken outside jit (`plan_for_jit`), checked at run time
-        return RasterPlan(faces_per_tile=r.plan.faces_per_tile, pairs=r.plan.pairs, exact=False,
-                          phases=r.plan.phases)
+        return with_headroom(r.plan, n_tiles, 1.0)
     fpt = r.faces_per_tile or min(_pow2(n_faces), _FALLBACK_FACES_PER_TILE)
     pairs = r.tile_pairs or _pow2(_FALLBACK_PAIRS_PER_FACE * n_faces + n_tiles)
     return RasterPlan(faces_per_tile=int(fpt), pairs=int(pairs), exact=False,

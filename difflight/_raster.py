@@ -53,7 +53,16 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from ._binning import RasterPlan, _structure_key, bin_faces, margin, phase_overflow, raster_plan
+from ._binning import (
+    RasterPlan,
+    _structure_key,
+    bin_faces,
+    margin,
+    phase_overflow,
+    raster_plan,
+    tile_count,
+    with_headroom,
+)
 from ._candidates import edge_table, n_candidates, tile_candidates
 from ._compact import _round_up, capacity, scatter, select
 from ._numerics import safe_divide
@@ -286,17 +295,7 @@ def plan_for_jit(scene, headroom: float = 1.25):
         raise ValueError("plan_for_jit: the scene's geometry is traced; call it outside jit "
                          "on a concrete scene")
     face = np.asarray(visibility(_stopped(geo), plan))
-    total_tiles = _n_tiles(geo)
-    q = max(1, total_tiles // 32)        # `_binning._phases`' rounding of the tile counts
-    phases = tuple((lo, hi, min(total_tiles, -(-int(np.ceil(n * headroom)) // q) * q))
-                   for lo, hi, n in plan.phases)
     slots = min(face.size, _round_up(int(np.ceil(np.count_nonzero(face >= 0) * headroom))))
-    r = dataclasses.replace(scene.raster, plan=RasterPlan(
-        faces_per_tile=plan.faces_per_tile, pairs=plan.pairs, exact=False, phases=phases),
-        slots=slots)
+    r = dataclasses.replace(scene.raster, plan=with_headroom(plan, tile_count(geo), headroom),
+                            slots=slots)
     return dataclasses.replace(scene, raster=r)
-
-
-def _n_tiles(scene) -> int:
-    r = scene.raster
-    return -(-scene.width * r.samples // r.tile) * -(-scene.height * r.samples // r.tile)

@@ -106,7 +106,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
                       descent_state=self.descent.init(y, info_struct),
                       terminate=jnp.array(False), result=optx.RESULTS.successful)
 
-    def _terminate(self, fn, args, accept, first_step, y, y_eval, rr_eval):
+    def _terminate(self, fn, args, accept, first_step, y, y_eval, rr_eval, n_rows):
         """optimistix's Cauchy test on an accepted step from `y` to `y_eval` (module docs):
         `y` first, the residuals only where it passes. At the first step the previous
         residual is optimistix's initial zeros; there the test can only pass when every
@@ -115,8 +115,7 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         y_small = small(y_eval, y_eval - y)
         possible = accept & y_small
         if self.norm is optx.max_norm and self.rtol < 1:
-            r_struct = jax.eval_shape(lambda: fn(y_eval, args)[0])
-            bound = r_struct.size * (self.atol / (1.0 - self.rtol)) ** 2
+            bound = n_rows * (self.atol / (1.0 - self.rtol)) ** 2
             possible = possible & (~first_step | (rr_eval <= bound))
 
         def f_small():
@@ -128,11 +127,12 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         return possible & jax.lax.cond(possible, f_small, lambda: jnp.array(False))
 
     def step(self, fn, y, args, options, state: _State, tags):
-        info_eval, _, aux_eval = self._normal(fn, state.y_eval, args, options)
+        info_eval, r_eval, aux_eval = self._normal(fn, state.y_eval, args, options)
         step_size, accept, search_result, search_state = self.search.step(
             state.first_step, y, state.y_eval, state.f_info, info_eval, state.search_state)
+        # (only r_eval's static size is read: the residual itself is not kept, module docs)
         terminate = self._terminate(fn, args, accept, state.first_step, y, state.y_eval,
-                                    2.0 * info_eval.f)
+                                    2.0 * info_eval.f, r_eval.size)
 
         def accepted(descent_state):
             descent_state = self.descent.query(state.y_eval, info_eval, descent_state)
