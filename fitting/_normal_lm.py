@@ -147,6 +147,9 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
             lambda a, b: jnp.where(accept, a, b), accepted(state.descent_state),
             rejected(state.descent_state))
         y_descent, descent_result = self.descent.step(step_size, descent_state)
+        # the trust region's step size is a float64 scalar when x64 is on: the damped system,
+        # and so the step, come out in float64 for a float32 `y`; the iterate keeps y's dtype
+        y_descent = y_descent.astype(y.dtype)
         result = optx.RESULTS.where(search_result == optx.RESULTS.successful, descent_result,
                                     search_result)
         prev_aux = jax.tree_util.tree_map(lambda a, b: jnp.where(state.first_step, a, b), aux,

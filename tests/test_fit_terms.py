@@ -10,7 +10,7 @@ import equinox as eqx
 import numpy as np
 import optimistix as optx
 import pytest
-from fit_scenes import PLASTIC, WRONG, sphere_scene, with_material
+from fit_scenes import PLASTIC, WRONG, material_rel_error, sphere_scene, with_material
 
 import difflight as dl
 import fitting
@@ -112,6 +112,20 @@ def test_default_tolerances_follow_the_dtype():
     assert default_tolerances(s64, None, None) == (1e-8, 1e-8)
     assert default_tolerances(_float32(s64), None, None) == (1e-5, 1e-5)
     assert default_tolerances(_float32(s64), 1e-3, None) == (1e-3, 1e-5)
+
+
+@pytest.mark.parametrize("solver", ["lm", "gn", "dogleg"])
+def test_a_float32_scene_fits_with_x64_on(solver):
+    """A float32 scene with jax_enable_x64 on (this suite's setting): the trust region's step
+    size is then a float64 scalar, and NormalLevenbergMarquardt's damped step came out in
+    float64, so the loop's carry changed dtype and LM did not compile (TypeError)."""
+    truth = _float32(sphere_scene(PLASTIC, n=16))
+    target = np.asarray(dl.render(truth))
+    r = fitting.fit(_float32(with_material(truth, WRONG)), target, solver=solver,
+                    uncertainty=False)
+    assert r.compressed_jacobian and r.result == "converged", (r.result, r.message)
+    assert r.param_history.dtype == np.float32
+    assert np.max(material_rel_error(r, PLASTIC)) < 1e-3
 
 
 def test_a_float32_fit_of_a_noisy_target_converges():
