@@ -121,6 +121,8 @@ class Structure:
     channels: tuple[tuple[int, ...], ...]  # per target
     backend: Backend
     terms: bool = False  # only materials free: light terms once, then shade_terms
+    # the solver's dtype (its iterate, residual and normal equations; `solver_dtype`)
+    solver_dtype: str = "float64"
 
 
 @dataclasses.dataclass
@@ -250,8 +252,9 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
     T = len(tlist)
     params = F.parse_free(scene, free)
     dtype = F.dtype_of(scene)
+    sdtype = solver_dtype(dtype)
     x0 = F.start_values(scene, params)
-    z0, consts = F.to_internal(params, x0, dtype)
+    z0, consts = F.to_internal(params, x0, sdtype)
     vlist = [None] * T if views is None else list(views)
     if len(vlist) != T:
         raise ValueError(f"views: got {len(vlist)} for {T} targets; give one view per target")
@@ -308,7 +311,8 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
     elif terms and backend.live_pixels is not None and backend.shade_live is not None:
         lives = [backend.live_pixels(f) for f in frags]
     structure = Structure(params=params, effects=tuple(effects), view_fns=tuple(view_fns),
-                          fast=fast, channels=tuple(chans), backend=backend, terms=terms)
+                          fast=fast, channels=tuple(chans), backend=backend, terms=terms,
+                          solver_dtype=np.dtype(sdtype).name)
     data = dict(scene=scene, views=tuple(view_scenes), frags=tuple(frags), targets=tuple(tgts),
                 weights=tuple(wts), consts=consts)
     if terms:
@@ -325,7 +329,7 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
         data["dead_rss"] = jnp.asarray(sum(
             _dead_rss(f, lv, tg, w, bg)
             for f, lv, tg, w, bg in zip(frags, lives, tgts, wts, backgrounds, strict=True)),
-            dtype)
+            sdtype)
     # JAX dispatches asynchronously: wait for the visibility, terms and rows here, so their
     # time is the preparation's and not charged to the warm start or the solve that follow
     data = jax.block_until_ready(data)
@@ -353,6 +357,17 @@ def _dead_rss(fragments, live, target, weight, background) -> float:
     r = (img - np.asarray(target, np.float64)) * np.broadcast_to(np.asarray(weight, np.float64),
                                                                  target.shape)
     return float(np.sum(r.reshape(H * W, -1)[dead] ** 2))
+
+
+def solver_dtype(scene_dtype):
+    """The dtype the solver works in: float64 whenever JAX's x64 mode is on, else the scene's.
+
+    The scene is rendered in its own dtype; its residual is cast to this one. optimistix's
+    trust-region solvers make float64 scalars (the step size) when x64 is on, and with a
+    float32 iterate their carries change dtype: `LevenbergMarquardt` raised "Vector and
+    operator structures do not match", `Dogleg` "cond branches must have equal output types"
+    (optimistix 0.1.0). With x64 off everything stays in the scene's dtype."""
+    return jnp.float64 if jax.config.jax_enable_x64 else jnp.dtype(scene_dtype)
 
 
 def default_tolerances(scene, rtol, atol) -> tuple[float, float]:
@@ -412,7 +427,7 @@ def residual_blocks(st: Structure, data: dict, values: list) -> list:
             img = st.backend.render(sc, effects=st.effects[t])
         r = (img[..., :n_ch] - data["targets"][t]) * data["weights"][t]   # (H, W, C) images
         out.append(r.reshape(-1))
-    return out
+    return [r.astype(st.solver_dtype) for r in out]    # (a float32 scene with x64 on)
 
 
 def dead_rss(data: dict, dtype):

@@ -114,18 +114,32 @@ def test_default_tolerances_follow_the_dtype():
     assert default_tolerances(_float32(s64), 1e-3, None) == (1e-3, 1e-5)
 
 
-@pytest.mark.parametrize("solver", ["lm", "gn", "dogleg"])
-def test_a_float32_scene_fits_with_x64_on(solver):
-    """A float32 scene with jax_enable_x64 on (this suite's setting): the trust region's step
-    size is then a float64 scalar, and NormalLevenbergMarquardt's damped step came out in
-    float64, so the loop's carry changed dtype and LM did not compile (TypeError)."""
+@pytest.mark.parametrize("solver", ["lm", "gn", "dogleg", "bfgs"])
+@pytest.mark.parametrize("free", [None, ["material.diffuse", "lights[0].position"]],
+                         ids=["terms-path", "light-free"])
+def test_a_float32_scene_fits_with_x64_on(solver, free):
+    """A float32 scene with jax_enable_x64 on (this suite's setting). optimistix's trust
+    regions make float64 step sizes then: with a float32 iterate, LM and Dogleg did not
+    compile (TypeError / ValueError from optimistix, NormalLevenbergMarquardt likewise). The
+    solver now works in float64 (`fitting._fit.solver_dtype`), the scene renders in float32."""
     truth = _float32(sphere_scene(PLASTIC, n=16))
     target = np.asarray(dl.render(truth))
-    r = fitting.fit(_float32(with_material(truth, WRONG)), target, solver=solver,
-                    uncertainty=False)
-    assert r.compressed_jacobian and r.result == "converged", (r.result, r.message)
-    assert r.param_history.dtype == np.float32
-    assert np.max(material_rel_error(r, PLASTIC)) < 1e-3
+    start = _float32(with_material(truth, WRONG))
+    if free is not None:
+        start = _float32(eqx.tree_at(
+            lambda s: (s.objects[0].material, s.lights[0].position), truth,
+            (dataclasses.replace(PLASTIC, diffuse=WRONG.diffuse),
+             np.asarray([1.0, -3.0, 2.0, 1.0]))))
+    r = fitting.fit(start, target, free=free, solver=solver, uncertainty=False, max_steps=200)
+    assert r.result == "converged", (r.result, r.message)
+    assert r.terms_path == (free is None)
+    assert r.param_history.dtype == np.float64
+    assert r.scene.objects[0].material.diffuse.dtype == np.float32
+    if free is None:
+        assert np.max(material_rel_error(r, PLASTIC)) < 1e-3
+    else:
+        np.testing.assert_allclose(r.value("lights[0].position"), [2.0, -2.0, 3.0], atol=1e-3)
+        np.testing.assert_allclose(r.value("material.diffuse"), PLASTIC.diffuse[:3], atol=1e-4)
 
 
 def test_a_float32_fit_of_a_noisy_target_converges():
