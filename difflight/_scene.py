@@ -159,6 +159,13 @@ class Scene(eqx.Module):
                 raise ValueError(f"Scene.{f} = {v!r} must be a positive integer")
         if not self.objects:
             raise ValueError("Scene.objects is empty; add at least one Object")
+        for i, o in enumerate(self.objects):     # static shapes: also checked under a trace
+            mesh = o.mesh
+            if mesh.faces.shape[0] == 0:
+                raise ValueError(f"Scene.objects[{i}].mesh has no faces (triangles); give it at "
+                                 "least one face or leave the object out")
+            if mesh.vertices.shape[0] == 0:
+                raise ValueError(f"Scene.objects[{i}].mesh has faces but no vertices")
 
 
 def make_scene(objects: Sequence[Object], lights: Sequence[Light], camera: Camera,

@@ -304,3 +304,16 @@ def test_save_mesh_is_atomic_and_checks(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         dl.save_mesh(dl.cube(), tmp_path / "nope" / "c.obj")
     assert sorted(x.name for x in tmp_path.iterdir()) == ["t.obj"]
+
+
+def test_a_scene_refuses_an_object_without_faces():
+    """An empty mesh made in code (files are checked by validate_mesh) used to fail deep in
+    the rasteriser (IndexError / TypeError from a gather); the Scene names it instead."""
+    good = dl.Object(dl.uv_sphere(1.0, 6, 4))
+    empty = dl.Object(dl.Mesh(np.zeros((3, 3)), np.zeros((0, 3), int)))
+    cam = dl.Camera.look_at((0.0, -3.0, 2.5))
+    with pytest.raises(ValueError, match=r"objects\[1\]\.mesh has no faces"):
+        dl.Scene(objects=[good, empty], lights=[], camera=cam, width=8, height=8)
+    no_verts = dl.Object(dl.Mesh(np.zeros((0, 3)), np.zeros((1, 3), int)))
+    with pytest.raises(ValueError, match=r"objects\[0\]\.mesh has faces but no vertices"):
+        dl.Scene(objects=[no_verts], lights=[], camera=cam, width=8, height=8)
