@@ -305,6 +305,9 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
         tgts.append(jnp.asarray(img[..., :len(ch)], dtype))
         wts.append(jnp.asarray(w, dtype))
         chans.append(ch)
+    if m == 0:
+        raise ValueError("the masks and weights leave no pixel to compare (every residual is "
+                         "masked out or weighted 0); unmask some pixels or give non-zero weights")
     lives = None
     if reuse is not None and "live" in reuse.data:
         lives = list(reuse.data["live"])

@@ -58,11 +58,17 @@ class Uncertainty:
         out = []
         for fields, comps, s, _ in self.combinations:
             what = " x ".join(fields)
+            listed = ", ".join(comps[:_LISTED])
+            if len(comps) > _LISTED:      # (a free mesh: hundreds of components)
+                listed += f" and {len(comps) - _LISTED} more"
             out.append(f"the targets do not determine {what} (components "
-                       f"{', '.join(comps)}; sensitivity {s:.2g} < noise {self.threshold:.2g}); "
+                       f"{listed}; sensitivity {s:.2g} < noise {self.threshold:.2g}); "
                        "their standard errors are reported as inf. Add views or light setups "
                        "that tell them apart, or hold some of them fixed")
         return out
+
+
+_LISTED = 8   # components named in a warning (the parameter rows flag every undetermined one)
 
 
 def _merge(combos):

@@ -239,6 +239,26 @@ def test_masks_and_weights(points_target):
     np.testing.assert_allclose(r2.param_history[-1], r.param_history[-1], rtol=1e-6)
 
 
+def test_nothing_left_to_compare_is_refused(points_target):
+    """Masks or weights that leave no residual: a clear error, not a fit whose RMS is NaN and
+    whose every parameter is "undetermined" (what it returned before)."""
+    for kw in (dict(masks=np.zeros((32, 32), bool)), dict(weights=0.0)):
+        with pytest.raises(ValueError, match="leave no pixel to compare"):
+            fitting.fit(sphere_scene(WRONG), points_target, backend=points_backend(), **kw)
+
+
+def test_an_undetermined_mesh_is_named_in_a_short_warning():
+    """A free mesh's undetermined combination has hundreds of components: the warning names
+    eight and counts the rest (the parameter rows flag every one)."""
+    from fitting._uncertainty import Uncertainty
+    comps = [f"objects[0].mesh.vertices.[{i},0]" for i in range(300)]
+    u = Uncertainty(stderr=np.zeros(0), undetermined=np.zeros(0, bool),
+                    combinations=[(("objects[0].mesh.vertices",), comps, 1e-4, None)],
+                    sigma=0.0, singular_values=np.zeros(0), threshold=1e-3)
+    (w,) = u.warnings()
+    assert "[7,0] and 292 more;" in w and "[8,0]" not in w and len(w) < 600
+
+
 def test_warm_start_lowers_the_start_loss(points_target):
     cold = fitting.fit(sphere_scene(WRONG), points_target, warm_start=False, max_steps=1,
                        backend=points_backend())
