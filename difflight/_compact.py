@@ -1,11 +1,12 @@
 """Compaction: interpolate and shade only the candidate slots that hold a face.
 
-Fragments are dense (HS, WS, K) arrays, but many slots are empty (background pixels, pixels
-with fewer than K candidates). When the candidate faces are concrete (outside a user's `jit`,
-also under `jax.grad`) the number of filled slots is known before compiling, so the compiled
-step gathers just those `n` slots (`n` rounded up, static), works on flat (n,) arrays (XLA:CPU
-is several times faster on flat arrays than on (HS, WS, K, 3)-shaped ones) and scatters the
-results back. Inside a user's `jit` every slot is processed (same values, more work).
+The candidates are a dense (HS, WS, K) array, but many slots are empty (background pixels,
+pixels with fewer than K candidates). When the candidate faces are concrete (outside a user's
+`jit`, also under `jax.grad`) the number of filled slots is known before compiling, so the
+compiled step gathers just those `n` slots (`n` rounded up, static) and works on flat (n,)
+arrays (XLA:CPU is several times faster on flat arrays than on (HS, WS, K, 3)-shaped ones),
+which `Fragments` keeps (its dense views are scattered only on access). Inside a user's
+`jit` every slot is processed (same values, more work).
 
 The capacity `n` of each structure is remembered and reused while `count <= n <= 2 count`, so
 re-rendering with moving geometry rarely recompiles.
@@ -19,7 +20,7 @@ import numpy as np
 
 from ._params import concrete_value
 
-__all__ = ["capacity", "select", "scatter", "materialize"]
+__all__ = ["capacity", "select", "scatter", "materialize", "materialize_index"]
 
 _CACHE: dict = {}
 _CACHE_SIZE = 128
@@ -80,3 +81,14 @@ def materialize(table):
     rows = jnp.arange(table.shape[0], dtype=jnp.int32)
     return jnp.zeros_like(table).at[rows].set(table, indices_are_sorted=True,
                                               unique_indices=True)
+
+
+def materialize_index(index):
+    """A 1-D gather index computed once into its own buffer (`materialize`).
+
+    XLA:CPU fuses the computation of an index into the gather that uses it and runs it once
+    per gathered *element*: with an inner gather in it (a slot's face read from the dense
+    candidates, then the face's row of a table) that is a double gather per element. Measured
+    on 262,144 slots and a (2304, 31) table: 16 ms fused, 2.8 ms with the index stored first.
+    """
+    return materialize(index[:, None])[:, 0]

@@ -77,7 +77,7 @@ def live_pixels(fragments: Fragments) -> LivePixels:
     pixels[:uniq.size] = uniq
     valid = np.zeros(P, bool)
     valid[:uniq.size] = True
-    dtype = fragments.bary.dtype
+    dtype = fragments.slot_bary.dtype
     bgw = np.asarray(fragments.background, np.float64)
     cov = np.asarray(fragments.coverage, np.float64)
     if S > 1:

@@ -41,6 +41,11 @@ The data path (all in window coordinates of the *supersampled* raster, `WS = W *
      `1 - prod_k (1 - D_k)`. Outside a triangle the barycentrics are clamped to the triangle
      (clamp to >= 0, renormalise) before depth and attributes are interpolated.
    As `sigma, gamma -> 0` the soft weights tend to the hard ones (pixel centres not on an edge).
+6. **Per slot, not per sample.** Everything but the candidates is stored per processed slot
+   (`Fragments.slot_*`), and for Phong objects the slot's eye-space position and normal too
+   (`slot_eye`, interpolated with the same barycentrics: a G-buffer), so shading and
+   re-shading read flat arrays without a gather. The dense (HS, WS, K) layout is computed
+   only on access (`Fragments.bary`, `weight`, `front_facing`).
 """
 
 from __future__ import annotations
@@ -64,7 +69,8 @@ from ._binning import (
     with_headroom,
 )
 from ._candidates import edge_table, n_candidates, tile_candidates
-from ._compact import _round_up, capacity, scatter, select
+from ._compact import _round_up, capacity, materialize, materialize_index, scatter, select
+from ._eye import eye_vertices
 from ._numerics import safe_divide
 from ._tracing import count_trace
 from ._window import clip_vertices, face_setup, geometry, signed_area2
@@ -78,35 +84,64 @@ BACKGROUND_DEPTH = 1e-3  # SoftRas' eps: the normalised inverse depth given to t
 class Fragments(eqx.Module):
     """What `rasterize` found per sample: K candidate triangles and their weights.
 
-    Arrays are at the supersampled resolution (`HS = H * S`, `WS = W * S`), row 0 at the top.
+    The candidates are dense (`face`); everything else is stored per processed slot (the
+    filled candidate slots, `slots`), which is what shading reads: no dense scatter and
+    gather between the two (on XLA:CPU each cost about as much as the lighting).
 
     - `face`: (HS, WS, K) int32 index into the scene's concatenated faces (object 0's faces
       first), -1 for no candidate. Soft mode: K = `RasterSettings.candidates`, sorted by the
       selection key (largest estimated weight first). Hard mode: K = 1, the visible face (the
-      others would all have weight 0).
-    - `bary`: (HS, WS, K, 3) perspective-correct barycentrics (clamped to the triangle in soft
-      mode), differentiable w.r.t. vertices and camera.
-    - `weight`: (HS, WS, K) aggregation weight of each candidate (soft: SoftRas' softmax; hard:
-      1 for the nearest covering face, else 0).
-    - `background`: (HS, WS) weight of the background; `weight.sum(-1) + background == 1`.
-    - `coverage`: (HS, WS) alpha (soft: `1 - prod_k (1 - D_k)`; hard: 0 or 1).
-    - `front_facing`: (HS, WS, K) bool, the candidate's facing (glFrontFace).
-    - `slots`: (n,) int32 flat indices (into `face.reshape(-1)`) of the filled candidate slots,
-      padded with `face.size`; shading works on these only (`_compact.py`). All slots when the
-      visibility was traced.
+      others would all have weight 0). Arrays are at the supersampled resolution (`HS = H *
+      S`, `WS = W * S`), row 0 at the top.
+    - `slots`: (n,) int32 flat indices (into `face.reshape(-1)`) of the processed slots, in
+      increasing order, padded with `face.size`. All slots when the visibility was traced.
+    - `slot_face`: (n,) the slot's face (-1 on padding); `slot_bary`: (n, 3)
+      perspective-correct barycentrics (clamped to the triangle in soft mode), differentiable
+      w.r.t. vertices and camera; `slot_weight`: (n,) the aggregation weight (soft:
+      SoftRas' softmax; hard: 1 for the nearest covering face); `slot_front`: (n,) bool, the
+      facing (glFrontFace). Padding slots: 0 / False.
+    - `slot_eye`: (n, 6) eye-space position (xyz) and interpolated, not renormalised normal
+      (xyz) of the slots of the objects flagged in `gbuffer` (Phong objects when rasterised:
+      what Phong shading lights, so re-shading gathers nothing per face; a G-buffer); None
+      when no object is flagged.
+    - `background`: (HS, WS) weight of the background; the weights of a sample plus its
+      background sum to 1. `coverage`: (HS, WS) alpha (soft: `1 - prod_k (1 - D_k)`; hard: 0
+      or 1).
     - `face_offsets`: static, the first global face index of each object (and the total).
-    - `samples`: static S.
+      `samples`: static S. `gbuffer`: static, per object whether its slots carry `slot_eye`.
+    - `bary` (HS, WS, K, 3), `weight` (HS, WS, K), `front_facing` (HS, WS, K): the slot data
+      in the dense layout (computed on access, 0 / False where no candidate).
     """
 
     face: Int[Array, "HS WS K"]
-    bary: Float[Array, "HS WS K 3"]
-    weight: Float[Array, "HS WS K"]
+    slots: Int[Array, " n"]
+    slot_face: Int[Array, " n"]
+    slot_bary: Float[Array, "n 3"]
+    slot_weight: Float[Array, " n"]
+    slot_front: Bool[Array, " n"]
+    slot_eye: Float[Array, "n 6"] | None
     background: Float[Array, "HS WS"]
     coverage: Float[Array, "HS WS"]
-    front_facing: Bool[Array, "HS WS K"]
-    slots: Int[Array, " n"]
     face_offsets: tuple[int, ...] = eqx.field(static=True)
     samples: int = eqx.field(static=True)
+    gbuffer: tuple[bool, ...] = eqx.field(static=True, default=())
+
+    def _dense(self, values, fill=0.0):
+        shape = self.face.shape
+        out = scatter(values, self.slots, self.face.size, fill)
+        return out.reshape(shape + values.shape[1:])
+
+    @property
+    def bary(self) -> Float[Array, "HS WS K 3"]:
+        return self._dense(self.slot_bary)
+
+    @property
+    def weight(self) -> Float[Array, "HS WS K"]:
+        return self._dense(self.slot_weight)
+
+    @property
+    def front_facing(self) -> Bool[Array, "HS WS K"]:
+        return self._dense(self.slot_front, False)
 
     def object_of(self, i: int) -> tuple[Bool[Array, "HS WS K"], Int[Array, "HS WS K"]]:
         """Mask of candidates on object `i` and their face index local to that object."""
@@ -172,7 +207,9 @@ def _slot_quantities(scene, fs, f, X, Y):
 
 
 def _pixel_quantities(scene, fs, face, n_slots):
-    """bary, weight, background, coverage, front_facing for the candidates `face` (HS, WS, K).
+    """The processed slots and their data for the candidates `face` (HS, WS, K): `(idx,
+    slot_face, bary, weight, front)` per slot, and the dense (HS, WS) background weight and
+    coverage.
 
     Only the filled slots are computed (`n_slots` of them, see `_compact.py`); the softmax over
     each sample's K candidates and the background runs on the dense (HS, WS, K) layout.
@@ -184,18 +221,20 @@ def _pixel_quantities(scene, fs, face, n_slots):
     N0 = HS * WS * K
     flat = face.reshape(-1)
     idx, ok = select(flat, n_slots)
-    f = jnp.where(ok, flat[jnp.minimum(idx, N0 - 1)], 0)
+    safe = jnp.minimum(idx, N0 - 1)
+    f = materialize_index(jnp.where(ok, flat[safe], 0))   # (not recomputed per table column)
     dtype = fs["x"][0].dtype
     pix = idx // K
     X = (pix % WS).astype(dtype) + 0.5
     Y = HS - (pix // WS).astype(dtype) - 0.5
     bary, front, logit, log_1md = _slot_quantities(scene, fs, f, X, Y)
-    bary = scatter(jnp.where(ok[:, None], bary, 0.0), idx, N0).reshape(HS, WS, K, 3)
-    front = scatter(ok & front, idx, N0, False).reshape(HS, WS, K)
+    bary = jnp.where(ok[:, None], bary, 0.0)
+    front = ok & front
+    slot_face = jnp.where(ok, f, -1)
     has = face >= 0
     if r.mode == "hard":
         first = has[..., 0].astype(dtype)
-        return idx, bary, first[..., None], 1.0 - first, first, front
+        return idx, slot_face, bary, ok.astype(dtype), front, 1.0 - first, first
     logit = scatter(jnp.where(ok, logit, 0.0), idx, N0).reshape(HS, WS, K)
     log_1md = scatter(jnp.where(ok, log_1md, 0.0), idx, N0).reshape(HS, WS, K)
     gamma = jnp.asarray(r.gamma, dtype)
@@ -206,7 +245,8 @@ def _pixel_quantities(scene, fs, face, n_slots):
     ex_bg = jnp.exp(bg - mx[..., 0])
     den = jnp.sum(ex, axis=-1) + ex_bg
     coverage = -jnp.expm1(jnp.sum(jnp.where(has, log_1md, 0.0), axis=-1))
-    return idx, bary, ex / den[..., None], ex_bg / den, coverage, front
+    weight = jnp.where(ok, (ex / den[..., None]).reshape(-1)[safe], 0.0)
+    return idx, slot_face, bary, weight, front, ex_bg / den, coverage
 
 
 # --- entry points ----------------------------------------------------------------------------
@@ -232,15 +272,61 @@ def visibility(scene, plan: RasterPlan) -> Int[Array, "HS WS K"]:
     return face
 
 
+def _gbuffer_table(scene, normals):
+    """The (F, 18) per-face table of eye-space corner positions and normals (per corner:
+    position xyz, normal xyz) of the objects with an entry in `normals` (the mesh normals, or
+    "smooth" for the angle-weighted vertex normals); zero rows for the others. None when no
+    object has an entry."""
+    if all(n is None for n in normals):
+        return None
+    dtype = jnp.result_type(*[o.vertices for o in scene.objects])
+    rows = []
+    for obj, nrm in zip(scene.objects, normals, strict=True):
+        F = obj.faces.shape[0]
+        if nrm is None:
+            rows.append(jnp.zeros((F, 18), dtype))
+            continue
+        pos, n_eye, _ = eye_vertices(scene.camera.view, obj.transform, obj.vertices, obj.faces,
+                                     None if isinstance(nrm, str) else nrm)
+        rows.append(jnp.concatenate([pos[obj.faces], n_eye[obj.faces]], axis=-1)
+                    .reshape(F, 18).astype(dtype))
+    return jnp.concatenate(rows, axis=0)
+
+
 @eqx.filter_jit
-def _interpolate(scene, face, n_slots) -> Fragments:
+def _interpolate(scene, face, n_slots, normals) -> Fragments:
     count_trace("interpolate")
     clip, faces, offsets = clip_vertices(scene)
     fs = face_setup(scene, clip, faces)
-    idx, bary, weight, background, coverage, front = _pixel_quantities(scene, fs, face, n_slots)
-    return Fragments(face=face, bary=bary, weight=weight, background=background,
-                     coverage=coverage, front_facing=front, slots=idx, face_offsets=offsets,
-                     samples=scene.raster.samples)
+    idx, slot_face, bary, weight, front, background, coverage = _pixel_quantities(
+        scene, fs, face, n_slots)
+    table = _gbuffer_table(scene, normals)
+    eye = None
+    if table is not None:
+        # a gather of its own, consumed by one expression (so XLA fuses it there instead of
+        # writing the (n, 18) rows): with the raster table's 13 columns, or written out, the
+        # rows of 262,144 slots were a buffer of 19-33 MB, which glibc maps afresh for every
+        # call (page faults: 9-12 ms against the gather's 2)
+        g = materialize(table)[materialize_index(jnp.maximum(slot_face, 0))]
+        eye = (bary[:, 0:1] * g[:, 0:6] + bary[:, 1:2] * g[:, 6:12]
+               + bary[:, 2:3] * g[:, 12:18])                                    # (n, 6)
+    return Fragments(face=face, slots=idx, slot_face=slot_face, slot_bary=bary,
+                     slot_weight=weight, slot_front=front, slot_eye=eye,
+                     background=background, coverage=coverage,
+                     face_offsets=offsets, samples=scene.raster.samples,
+                     gbuffer=tuple(n is not None for n in normals))
+
+
+def _gbuffer_normals(scene) -> tuple:
+    """Per object, what `_gbuffer_table` needs: None unless the object is Phong-shaded (its
+    slots then carry eye-space positions and normals), else its mesh normals or "smooth"."""
+    out = []
+    for obj in getattr(scene, "objects", ()):
+        if getattr(obj, "shading", None) != "phong":
+            out.append(None)
+        else:
+            out.append("smooth" if obj.mesh.normals is None else obj.mesh.normals)
+    return tuple(out)
 
 
 def _stopped(scene):
@@ -255,14 +341,19 @@ def rasterize(scene) -> Fragments:
     lights), so a fit of shading parameters rasterises once and calls `shade_fragments` on the
     result. Two compiled steps (`equinox.filter_jit`): `visibility` (binning and candidates,
     without gradient; trace counter "rasterize"; its static sizes from `raster_plan(scene)`)
-    and the differentiable interpolation of barycentrics, depths and weights ("interpolate").
-    Outside `jit`, the visibility step runs on the scene with gradients stopped (concrete even
+    and the differentiable interpolation of barycentrics, depths and weights, and of Phong
+    objects' eye-space positions and normals ("interpolate"; the only use of the objects'
+    shading modes and mesh normals here: a fragment of a Phong object carries what it is lit
+    at). Outside `jit`, the visibility step runs on the scene with gradients stopped (concrete even
     under `jax.grad`), so differentiating `rasterize` only differentiates the interpolation.
 
     **Returns:** `Fragments` at the supersampled resolution, row 0 at the top.
     """
     geo = geometry(scene)
     face = visibility(_stopped(geo), raster_plan(geo))
+    normals = _gbuffer_normals(scene)
+    if len(normals) != len(geo.objects):          # a Geometry: no shading modes, no G-buffer
+        normals = (None,) * len(geo.objects)
     n_slots = capacity(face, ("interpolate", _structure_key(geo)))
     if n_slots is None and geo.raster.slots is not None:     # inside jit, given a capacity
         n_slots = min(geo.raster.slots, face.size)
@@ -270,7 +361,7 @@ def rasterize(scene) -> Fragments:
             face, jnp.count_nonzero(face >= 0) > n_slots,
             "rasterize: inside jit more candidate slots are filled than RasterSettings.slots; "
             "take difflight.plan_for_jit(scene) outside jit again, with more headroom")
-    return _interpolate(geo, face, n_slots)
+    return _interpolate(geo, face, n_slots, normals)
 
 
 def plan_for_jit(scene, headroom: float = 1.25):

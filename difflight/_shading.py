@@ -27,11 +27,12 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from ._camera import normal_matrix, transform_lights
+from ._camera import transform_lights
 from ._compact import materialize
 from ._effects import ShadeEffects
+from ._eye import eye_vertices
 from ._lighting import shade, shade_channels
-from ._normals import face_normals, vertex_normals
+from ._normals import face_normals
 from ._raster import Fragments
 from ._terms import apply_material, light_terms_at
 
@@ -44,25 +45,22 @@ def eye_geometry(scene, obj):
 
     Normals: the mesh's own, else the angle-weighted smooth vertex normals of its faces.
     """
-    mv = scene.camera.view @ obj.transform
-    v = obj.mesh.vertices
-    pos = v @ mv[:3, :3].T + mv[:3, 3]
-    nmat = normal_matrix(mv)
-    normals = obj.mesh.normals
-    if normals is None:
-        normals = vertex_normals(v, obj.mesh.faces)
-    return pos, normals @ nmat.T, nmat
+    return eye_vertices(scene.camera.view, obj.transform, obj.mesh.vertices, obj.mesh.faces,
+                        obj.mesh.normals)
 
 
-def _points(scene, obj, lf, bary):
+def _points(scene, obj, lf, bary, gbuf=None):
     """The points an object is lit at, per its shading mode, as (positions, normals, sides):
     `sides` lists the facing of each lit copy (True front, False back, None per slot).
 
     - flat: each face's last vertex (GL's provoking vertex), the face normal without mesh
       normals; gouraud: every vertex; both lit as front (and back with two-sided lighting);
     - phong: each candidate slot, position and normal interpolated with `bary` (lit with the
-      slot's own facing).
+      slot's own facing); `gbuf`: the fragments' `slot_eye` (position, normal), the same
+      interpolation done by the rasteriser (then nothing is gathered per face here).
     """
+    if obj.shading == "phong" and gbuf is not None:
+        return gbuf[:, 0:3], gbuf[:, 3:6], _lit_sides(obj)
     faces = obj.mesh.faces
     pos, nrm, nmat = eye_geometry(scene, obj)
     if obj.shading == "flat":
@@ -130,7 +128,7 @@ def _facing(side, ff, shape):
 
 
 def shade_object(scene, obj, effects: ShadeEffects, lights, lf, bary, ff,
-                 store: bool = True) -> tuple:
+                 store: bool = True, gbuf=None) -> tuple:
     """RGBA of candidate slots that lie on `obj`, as four (n,) channel arrays: local face
     `lf` (n,), perspective-correct barycentrics `bary` (n, 3) and facing `ff` (n,) (slots of
     other objects: arbitrary).
@@ -139,7 +137,7 @@ def shade_object(scene, obj, effects: ShadeEffects, lights, lf, bary, ff,
     shape (F, C) and gathered once per slot (a row gather is the fast one on XLA:CPU). Phong
     slots keep their channels apart (`shade_channels`) down to the image.
     """
-    p, n, sides = _points(scene, obj, lf, bary)
+    p, n, sides = _points(scene, obj, lf, bary, gbuf)
     fn = shade_channels if obj.shading == "phong" else shade
     cols = [fn(effects, p, n, obj.material, lights, scene.light_model,
                back_material=obj.back_material, front_facing=_facing(s, ff, p.shape[:-1]))
@@ -147,9 +145,10 @@ def shade_object(scene, obj, effects: ShadeEffects, lights, lf, bary, ff,
     return _to_slots(obj, effects, cols, lf, bary, ff, store)
 
 
-def object_terms(scene, obj, effects: ShadeEffects, lights, lf, bary, ff) -> tuple:
+def object_terms(scene, obj, effects: ShadeEffects, lights, lf, bary, ff,
+                 gbuf=None) -> tuple:
     """The `LightTerms` of each lit copy of `obj` (see `_points`): everything but the material."""
-    p, n, sides = _points(scene, obj, lf, bary)
+    p, n, sides = _points(scene, obj, lf, bary, gbuf)
     return tuple(light_terms_at(effects, p, n, lights, scene.light_model,
                                 front_facing=_facing(s, ff, p.shape[:-1]))
                  for s in _sides(effects, sides))
@@ -174,18 +173,18 @@ def _n_points(terms) -> int:
 
 def _slot_data(fragments: Fragments):
     """The processed candidate slots: indices, their face, validity, barycentrics, facing
-    and weight."""
-    HS, WS, K = fragments.face.shape
-    N0 = HS * WS * K
-    face = fragments.face.reshape(-1)
-    idx = fragments.slots
-    safe = jnp.minimum(idx, N0 - 1)
-    f = face[safe]
-    ok = (idx < N0) & (f >= 0)
-    bary = fragments.bary.reshape(-1, 3)[safe]
-    ff = fragments.front_facing.reshape(-1)[safe]
-    w = jnp.where(ok, fragments.weight.reshape(-1)[safe], 0.0)
-    return idx, f, ok, bary, ff, w
+    and weight (stored per slot by the rasteriser: nothing is gathered)."""
+    f = fragments.slot_face
+    ok = f >= 0
+    return fragments.slots, f, ok, fragments.slot_bary, fragments.slot_front, \
+        jnp.where(ok, fragments.slot_weight, 0.0)
+
+
+def _gbuf(fragments: Fragments, i: int):
+    """Object `i`'s `slot_eye` if the fragments carry it, else None."""
+    if i < len(fragments.gbuffer) and fragments.gbuffer[i]:
+        return fragments.slot_eye
+    return None
 
 
 def _object_slots(fragments, f, ok, i):
@@ -217,7 +216,7 @@ def scene_terms(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...]) 
     objs, masks, lfs = [], [], []
     for i, (obj, eff) in enumerate(zip(scene.objects, effects, strict=True)):
         mask, lf = _object_slots(fragments, f, ok, i)
-        objs.append(object_terms(scene, obj, eff, lights, lf, bary, ff))
+        objs.append(object_terms(scene, obj, eff, lights, lf, bary, ff, _gbuf(fragments, i)))
         masks.append(mask)
         lfs.append(lf)
     return SceneTerms(objects=tuple(objs), effects=tuple(effects), idx=idx, masks=tuple(masks),
@@ -228,7 +227,7 @@ def slot_channels(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...]
                    terms: SceneTerms | None = None, store: bool = True):
     """The weighted `w_k c_k` of every processed slot as three (n,) channel arrays (R, G,
     B), and the slot indices (`store`: see `_to_slots_packed`)."""
-    dtype = fragments.bary.dtype
+    dtype = fragments.slot_bary.dtype
     if terms is None:
         idx, f, ok, bary, ff, w = _slot_data(fragments)
         lights = transform_lights(scene.lights, scene.camera.view, scene.light_space)
@@ -238,7 +237,8 @@ def slot_channels(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...]
     for i, (obj, eff) in enumerate(zip(scene.objects, effects, strict=True)):
         if terms is None:
             mask, lf = _object_slots(fragments, f, ok, i)
-            col = shade_object(scene, obj, eff, lights, lf, bary, ff, store)
+            col = shade_object(scene, obj, eff, lights, lf, bary, ff, store,
+                               _gbuf(fragments, i))
         else:
             mask, lf = terms.masks[i], terms.local_faces[i]
             col = shade_object_terms(obj, eff, terms.objects[i], lf, bary, ff, store)
@@ -262,7 +262,7 @@ def composite(scene, fragments: Fragments, effects: tuple[ShadeEffects, ...],
     Only the filled candidate slots `fragments.slots` are shaded (see `_compact.py`); their
     weighted colours are summed into their samples with a scatter-add.
     """
-    dtype = fragments.bary.dtype
+    dtype = fragments.slot_bary.dtype
     HS, WS, K = fragments.face.shape
     N0 = HS * WS * K
 
