@@ -25,7 +25,7 @@ face torus at 512 x 512; and a sweep of the torus' tessellation at fixed 256 x 2
 (cost against faces). Soft mode uses sigma = 1 pixel^2, gamma = 1e-4, K = 8 candidates.
 
 Run: `python benchmarks/bench_render.py [--quick]`; writes benchmarks/results/render.json and
-prints a Markdown table.
+prints a Markdown table (`--only TEXT` re-runs the matching rows into an existing file).
 """
 
 from __future__ import annotations
@@ -199,6 +199,31 @@ def memory_only():
     print(f"\nbaseline RSS: {result['baseline_rss_mib']:.0f} MiB")
 
 
+def only(text: str):
+    """Re-measure the configurations whose name contains `text` (a row that runs at an
+    unlucky moment of a shared machine's load) and merge them into render.json."""
+    path = os.path.join(HERE, "results", "render.json")
+    with open(path) as fh:
+        result = json.load(fh)
+    chosen = [c for c in configs(False) if text in c["name"]]
+    if not chosen:
+        raise SystemExit(f"no configuration name contains {text!r}")
+    for cfg in chosen:
+        r = run_config(cfg, cfg["parts"])
+        r["name"] = cfg["name"]
+        for old in result["rows"]:
+            if old["name"] == cfg["name"]:
+                if "peak_rss_mib" in old:
+                    r["peak_rss_mib"] = old["peak_rss_mib"]
+                old.clear()
+                old.update(r)
+        print(cfg["name"], {k: v for k, v in r.items() if k != "name"}, flush=True)
+    result.setdefault("rerun", []).append(dict(only=text, load_average=os.getloadavg()))
+    with open(path, "w") as fh:
+        json.dump(result, fh, indent=2)
+    print(table(result["rows"]))
+
+
 def _fmt(v):
     return "" if v is None else f"{v[0]:.1f}"
 
@@ -221,9 +246,14 @@ def main():
     ap.add_argument("--no-memory", action="store_true", help="skip the subprocess memory runs")
     ap.add_argument("--memory-only", action="store_true",
                     help="only the peak-memory runs (merged into an existing render.json)")
+    ap.add_argument("--only", metavar="TEXT",
+                    help="re-run only the configurations whose name contains TEXT and merge "
+                         "their rows into an existing render.json (peak memory kept)")
     args = ap.parse_args()
     if args.memory_only:
         return memory_only()
+    if args.only:
+        return only(args.only)
     rows = []
     for cfg in configs(args.quick):
         t0 = time.perf_counter()
