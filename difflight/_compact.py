@@ -36,7 +36,7 @@ def _round_up(count: int) -> int:
 def capacity(face, key) -> int | None:
     """The static number of slots to process for candidate faces `face` (None: all of them,
     because `face` is traced). `key` names the structure (for the reuse cache)."""
-    v = concrete_value(jax.lax.stop_gradient(face))
+    v = face if isinstance(face, np.ndarray) else concrete_value(jax.lax.stop_gradient(face))
     if v is None:
         return None
     count = int(np.count_nonzero(v >= 0))

@@ -72,6 +72,7 @@ from ._candidates import edge_table, n_candidates, tile_candidates
 from ._compact import _round_up, capacity, materialize, materialize_index, scatter, select
 from ._eye import eye_vertices
 from ._numerics import safe_divide
+from ._params import concrete_value
 from ._tracing import count_trace
 from ._window import clip_vertices, face_setup, geometry, signed_area2
 
@@ -206,13 +207,14 @@ def _slot_quantities(scene, fs, f, X, Y):
     return bary, front, logit, jax.nn.log_sigmoid(-arg)
 
 
-def _pixel_quantities(scene, fs, face, n_slots):
+def _pixel_quantities(scene, fs, face, n_slots, slots=None):
     """The processed slots and their data for the candidates `face` (HS, WS, K): `(idx,
     slot_face, bary, weight, front)` per slot, and the dense (HS, WS) background weight and
     coverage.
 
-    Only the filled slots are computed (`n_slots` of them, see `_compact.py`); the softmax over
-    each sample's K candidates and the background runs on the dense (HS, WS, K) layout.
+    Only the filled slots are computed (`n_slots` of them, see `_compact.py`; `slots`: their
+    indices when known already, listed on the host); the softmax over each sample's K
+    candidates and the background runs on the dense (HS, WS, K) layout.
     """
     r = scene.raster
     S = r.samples
@@ -220,7 +222,10 @@ def _pixel_quantities(scene, fs, face, n_slots):
     K = face.shape[-1]
     N0 = HS * WS * K
     flat = face.reshape(-1)
-    idx, ok = select(flat, n_slots)
+    if slots is None:
+        idx, ok = select(flat, n_slots)
+    else:
+        idx, ok = slots, slots < N0
     safe = jnp.minimum(idx, N0 - 1)
     f = materialize_index(jnp.where(ok, flat[safe], 0))   # (not recomputed per table column)
     dtype = fs["x"][0].dtype
@@ -294,12 +299,12 @@ def _gbuffer_table(scene, normals):
 
 
 @eqx.filter_jit
-def _interpolate(scene, face, n_slots, normals) -> Fragments:
+def _interpolate(scene, face, n_slots, normals, slots=None) -> Fragments:
     count_trace("interpolate")
     clip, faces, offsets = clip_vertices(scene)
     fs = face_setup(scene, clip, faces)
     idx, slot_face, bary, weight, front, background, coverage = _pixel_quantities(
-        scene, fs, face, n_slots)
+        scene, fs, face, n_slots, slots)
     table = _gbuffer_table(scene, normals)
     eye = None
     if table is not None:
@@ -354,14 +359,25 @@ def rasterize(scene) -> Fragments:
     normals = _gbuffer_normals(scene)
     if len(normals) != len(geo.objects):          # a Geometry: no shading modes, no G-buffer
         normals = (None,) * len(geo.objects)
-    n_slots = capacity(face, ("interpolate", _structure_key(geo)))
+    concrete = concrete_value(jax.lax.stop_gradient(face))
+    n_slots = capacity(face if concrete is None else concrete,
+                       ("interpolate", _structure_key(geo)))
+    slots = None
+    if concrete is not None and n_slots < concrete.size:
+        # the filled slots listed here (the candidates are on the host for `capacity`
+        # already): `jnp.nonzero` in the program is a cumulative sum, a slow reduce-window
+        # on XLA:CPU (~2 ms for the 524,288 soft slots of torus-256)
+        filled = np.flatnonzero(concrete.reshape(-1) >= 0).astype(np.int32)
+        slots = np.full(n_slots, concrete.size, np.int32)
+        slots[:filled.size] = filled
+        slots = jnp.asarray(slots)
     if n_slots is None and geo.raster.slots is not None:     # inside jit, given a capacity
         n_slots = min(geo.raster.slots, face.size)
         face = eqx.error_if(
             face, jnp.count_nonzero(face >= 0) > n_slots,
             "rasterize: inside jit more candidate slots are filled than RasterSettings.slots; "
             "take difflight.plan_for_jit(scene) outside jit again, with more headroom")
-    return _interpolate(geo, face, n_slots, normals)
+    return _interpolate(geo, face, n_slots, normals, slots)
 
 
 def plan_for_jit(scene, headroom: float = 1.25):
