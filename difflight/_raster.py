@@ -386,7 +386,7 @@ def plan_for_jit(scene, headroom: float = 1.25):
     scan and interpolate as they do outside it (the fallback scans every tile for the
     largest face count and interpolates every slot: soft Phong on torus-256 1.7x the time).
     Measured there (benchmarks/bench_render.py, 2026-12-16): hard Phong forward+backward under
-    `jit` 8.1 ms against 21.1 eager; soft Phong 83 against 56 eager (the headroom's extra work
+    `jit` 9.4 ms against 20.8 eager; soft Phong 83 against 59 eager (the headroom's extra work
     and one large program), so for soft mode outside `jit` can be the faster choice.
 
     Call it outside `jit`. `headroom` (>= 1) scales the tiles of each scan phase and the slots,
