@@ -366,7 +366,7 @@ def rasterize(scene) -> Fragments:
     if concrete is not None and n_slots < concrete.size:
         # the filled slots listed here (the candidates are on the host for `capacity`
         # already): `jnp.nonzero` in the program is a cumulative sum, a slow reduce-window
-        # on XLA:CPU (~2 ms for the 524,288 soft slots of torus-256)
+        # on XLA:CPU (soft Phong forward on torus-256, 524,288 slots: 44-52 -> 28-30 ms)
         filled = np.flatnonzero(concrete.reshape(-1) >= 0).astype(np.int32)
         slots = np.full(n_slots, concrete.size, np.int32)
         slots[:filled.size] = filled

@@ -698,7 +698,8 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
       optimistix solver. `rtol`, `atol`, `max_steps` as optimistix's; never throws. The
       tolerances default to 1e-8 in float64 and 1e-5 in float32 (a float32 fit cannot move
       by less than a step of the dtype, which a highlight amplifies; tighter, it can end at
-      max_steps, see `default_tolerances`).
+      max_steps, see `default_tolerances`). With JAX's x64 mode on the solver itself works in
+      float64 whatever the scene's dtype (`solver_dtype`); the scene renders in its own.
     - `masks`: per target (H, W), zero/False pixels ignored. `weights`: per target a number,
       (H, W) or (H, W, C), multiplying the residual (1/sigma per pixel; the loss gets w^2).
     - `views`: per target a `Scene` or a function `scene -> Scene` (see the module docs).
