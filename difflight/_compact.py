@@ -35,7 +35,8 @@ def _round_up(count: int) -> int:
 
 def capacity(face, key) -> int | None:
     """The static number of slots to process for candidate faces `face` (None: all of them,
-    because `face` is traced). `key` names the structure (for the reuse cache)."""
+    because `face` is traced; a NumPy array is taken as the concrete candidates). `key` names
+    the structure (for the reuse cache)."""
     v = face if isinstance(face, np.ndarray) else concrete_value(jax.lax.stop_gradient(face))
     if v is None:
         return None
