@@ -1,6 +1,8 @@
 """Rasteriser rules: fill convention, degenerate input, near-plane clipping, soft -> hard,
 weights, supersampling, perspective-correct interpolation, re-shading and trace counts."""
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -250,3 +252,42 @@ def test_scene_effects_free_paths():
         dl.scene_effects(scene, free=["material_diffuse"])
     with pytest.raises(ValueError, match="1 lights"):
         dl.scene_effects(scene, free=["lights[3].position"])
+
+
+def _lit_torus(shading, mode):
+    scene = dl.Scene(objects=[dl.Object(dl.torus(1.0, 0.4, 16, 8), shading=shading,
+                                        material=dl.Material(specular=(0.6, 0.6, 0.6, 1.0),
+                                                             shininess=20.0))],
+                     lights=[dl.Light.point((2.0, -2.0, 3.0))],
+                     camera=dl.Camera.look_at((0.3, -3.0, 2.5)), width=24, height=24,
+                     raster=dl.RasterSettings(mode=mode, sigma=0.5, gamma=1e-2))
+    return scene
+
+
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+def test_fragments_per_slot_and_the_phong_gbuffer(mode):
+    """Fragments keep their data per processed slot; the dense views are those slots
+    scattered; a Phong object's slots carry its eye-space position and normal (the G-buffer),
+    and shading the same fragments without it (rasterised as Gouraud, then shaded as Phong:
+    the table fallback) gives the same image."""
+    phong = _lit_torus("phong", mode)
+    fr = dl.rasterize(phong)
+    assert fr.gbuffer == (True,) and fr.slot_eye.shape == (fr.slots.shape[0], 6)
+    face, slots = np.asarray(fr.face).reshape(-1), np.asarray(fr.slots)
+    ok = np.asarray(fr.slot_face) >= 0          # processed slots may include empty ones
+    assert np.all(slots[ok] < face.size)
+    np.testing.assert_array_equal(np.asarray(fr.slot_face)[ok], face[slots[ok]])
+    assert np.all((slots[~ok] == face.size) | (face[np.minimum(slots[~ok], face.size - 1)] < 0))
+    np.testing.assert_array_equal(np.sort(slots[ok]), np.flatnonzero(face >= 0))
+    assert not np.asarray(fr.slot_weight)[~ok].any()
+    dense_w = np.asarray(fr.weight).reshape(-1)
+    np.testing.assert_array_equal(dense_w[slots[ok]], np.asarray(fr.slot_weight)[ok])
+    assert np.all(dense_w[face < 0] == 0.0)
+    np.testing.assert_allclose(np.asarray(fr.bary).reshape(-1, 3)[slots[ok]],
+                               np.asarray(fr.slot_bary)[ok])
+    as_gouraud = dataclasses.replace(
+        phong, objects=(dataclasses.replace(phong.objects[0], shading="gouraud"),))
+    gouraud_fr = dl.rasterize(as_gouraud)
+    assert gouraud_fr.gbuffer == (False,) and gouraud_fr.slot_eye is None
+    np.testing.assert_allclose(np.asarray(dl.shade_fragments(phong, gouraud_fr)),
+                               np.asarray(dl.shade_fragments(phong, fr)), atol=2e-6)
