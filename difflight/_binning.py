@@ -205,13 +205,13 @@ def _work(plan: RasterPlan, tile_pixels: int) -> int:
     return sum(n * (hi - lo) for lo, hi, n in plan.phases) * tile_pixels
 
 
-def phase_overflow(plan: RasterPlan, counts):
-    """Traced: True where the per-tile face `counts` need more than the plan's scan phases
-    give (a tile with more faces than the last phase scans, or more tiles above a phase's
-    first round than it holds); `_sufficient`'s test, on device."""
-    over = jnp.max(counts, initial=0) > plan.phases[-1][1]
+def phase_overflow(plan: RasterPlan, counts, xp=jnp):
+    """True where the per-tile face `counts` need more than the plan's scan phases give (a
+    tile with more faces than the last phase scans, or more tiles above a phase's first round
+    than it holds); traced inside `visibility`, on the host (`xp=numpy`) in `_sufficient`."""
+    over = xp.max(counts, initial=0) > plan.phases[-1][1]
     for lo, _, n in plan.phases:
-        over = over | (jnp.sum(counts > lo) > n)
+        over = over | (xp.sum(counts > lo) > n)
     return over
 
 
@@ -220,9 +220,7 @@ def _sufficient(plan: RasterPlan, total: int, counts: np.ndarray) -> bool:
     most = int(counts.max(initial=0))
     if not plan.exact or total > plan.pairs or most > plan.faces_per_tile:
         return False
-    if most > plan.phases[-1][1]:
-        return False
-    return all(int(np.sum(counts > lo)) <= n for lo, _, n in plan.phases)
+    return not bool(phase_overflow(plan, counts, np))
 
 
 def raster_plan(scene) -> RasterPlan:

@@ -312,7 +312,7 @@ def _interpolate(scene, face, n_slots, normals, slots=None) -> Fragments:
         # writing the (n, 18) rows): with the raster table's 13 columns, or written out, the
         # rows of 262,144 slots were a buffer of 19-33 MB, which glibc maps afresh for every
         # call (page faults: 9-12 ms against the gather's 2)
-        g = materialize(table)[materialize_index(jnp.maximum(slot_face, 0))]
+        g = materialize(table)[jnp.maximum(slot_face, 0)]
         eye = (bary[:, 0:1] * g[:, 0:6] + bary[:, 1:2] * g[:, 6:12]
                + bary[:, 2:3] * g[:, 12:18])                                    # (n, 6)
     return Fragments(face=face, slots=idx, slot_face=slot_face, slot_bary=bary,
@@ -356,9 +356,7 @@ def rasterize(scene) -> Fragments:
     """
     geo = geometry(scene)
     face = visibility(_stopped(geo), raster_plan(geo))
-    normals = _gbuffer_normals(scene)
-    if len(normals) != len(geo.objects):          # a Geometry: no shading modes, no G-buffer
-        normals = (None,) * len(geo.objects)
+    normals = _gbuffer_normals(scene)          # (a Geometry: no shading modes, no G-buffer)
     concrete = concrete_value(jax.lax.stop_gradient(face))
     n_slots = capacity(face if concrete is None else concrete,
                        ("interpolate", _structure_key(geo)))

@@ -196,3 +196,15 @@ def test_fit_uses_it_and_takes_optimistix_steps(name):
     c = fitting.fit(start, target, free=["material.diffuse", "lights[0].diffuse"],
                     warm_start=False, rms_tol=None, max_steps=3, uncertainty=False)
     assert not c.compressed_jacobian
+
+
+def test_a_float32_iterate_stays_float32_with_x64_on():
+    """This suite runs with x64 on, where the trust region's step size is a float64 scalar:
+    the damped step came out in float64 and the loop's carry changed dtype (TypeError).
+    `fit` hands solvers float64 then (`solver_dtype`); used directly, the solver keeps y's."""
+    t = jnp.linspace(0.0, 4.0, 200, dtype=jnp.float32)
+    obs = 2.0 * jnp.exp(-1.3 * t) + 0.5 * jnp.exp(-0.2 * t)
+    y0 = jnp.array([1.0, 3.0, 1.0, 0.05], jnp.float32)
+    y, n, res, _, _ = _run(NormalLevenbergMarquardt(rtol=1e-5, atol=1e-5), y0, (t, obs))
+    assert y.dtype == jnp.float32 and int(res._value) == int(optx.RESULTS.successful._value)
+    np.testing.assert_allclose(np.sort(np.asarray(y)), [0.2, 0.5, 1.3, 2.0], rtol=1e-3)
