@@ -704,7 +704,7 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
       (H, W) or (H, W, C), multiplying the residual (1/sigma per pixel; the loss gets w^2).
     - `views`: per target a `Scene` or a function `scene -> Scene` (see the module docs).
     - `progress`: `progress(step, loss, elapsed_seconds)`, called on the host after each step.
-    - `warm_start`: True (linear solve for the material colours and a shininess grid),
+    - `warm_start`: True (linear solve for the material colours and a refined shininess grid),
       "linear" (no grid) or False. It is kept only if it lowers the loss.
     - `spot_softness`: when a spot cutoff is free, GL's hard cone edge is replaced by a logistic
       of this width (in cosine units) so the cutoff has a gradient; default 2% of the start

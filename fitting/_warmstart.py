@@ -12,9 +12,20 @@ residual entries whose target is not saturated (`B` from forward-mode derivative
 `k_eps = 0.01`, where nothing clamps), then folded into their bounds.
 
 Shininess is not linear. When exactly one shininess is free, the solve is repeated for a grid
-of exponents (`SHININESS_GRID` and the start value) and the one with the smallest loss wins
-("multi-start"); the ambient/diffuse/emission columns do not depend on the exponent and are
-computed once. The warm start is kept only if its loss beats the start's.
+of exponents (`SHININESS_GRID` and the start value), then once more at the vertex of a
+parabola in log(shininess) through the best grid exponent and its neighbours
+(`refined_exponent`), and the candidate with the smallest loss wins ("multi-start"); the
+ambient/diffuse/emission columns do not depend on the exponent and are computed once. The
+warm start is kept only if its loss beats the start's.
+
+The refinement is there because the grid alone could start LM on a trap: for a metal-like
+sphere (true shininess 100, specular red 0.95) the best grid exponent was the bound 128, where
+the colour solve clips specular red to its bound 1.0; LM started at that corner of the bounds
+made steps that the bound's reflection (`fitting._free`) undid, and crawled to max_steps with
+a 28% error, while the cold fit converged. The parabola's vertex was 101.4, and LM converged
+from there in 9 steps. Over 36 true materials on the 32 x 32 test sphere (shininess 2 to 127,
+dim or bright specular and diffuse), the grid alone failed 2 (both shininess 100, bright
+specular) and the refined grid none. The cold start failed 3 (shininess 2 and 5).
 
 Two implementations of the same solve. `warm_start` takes `B` dense, one forward-mode
 product per colour column over all residual rows, and ranks candidates by their true loss.
@@ -26,16 +37,16 @@ matrices; the winner's true loss decides against the start. In the tests both gi
 start to 1e-8 (tests/test_warm_start.py: views, masks, weights, saturated targets, soft
 raster with supersampling, partial free sets).
 
-**Measured** (benchmarks/bench_fit.py, torus-256, float64, 2-core CPU at load 1.0-1.4): the
-grid warm start costs 0.016-0.027 s (0.11 s with the dense basis), the linear one alone
-(no grid) 0.003-0.018 s; on a quieter machine 0.011 s and 0.003 s. From the benchmark's
-moderately wrong start LM needs 6 steps to 1e-4 cold (0.013 s; 0.0043 s on the quieter
-machine) and 5 after the grid warm start (0.030 s in all; 0.015 s): it still costs more than
-the step it saves. It pays off from far-off exponents: on the 32 x 32 test sphere, cold LM
-started at shininess 120 (true 5) or 128 (true 3) stalls at max_steps with 20-40x relative
-errors, while the warm-started fit converges in 9 and 1 steps; on torus-256 cold LM converges
-from all five far-off starts (8-27 steps), the warm start in 1-11. `fit` uses it by default
-for that robustness; pass `warm_start=False` for speed.
+**Measured** (benchmarks/bench_fit.py, torus-256, float64, 2-core CPU at load 1.4-1.7): the
+refined grid warm start costs 0.011-0.022 s (9 colour solves, one more than the grid
+alone), the linear one alone (no grid) 0.003-0.005 s.
+From the benchmark's moderately wrong start LM needs 6 steps to 1e-4 cold (0.0042 s) and 2
+after the refined grid warm start (0.015 s in all; 5 after the grid alone): it still costs
+more than the steps it saves. It pays off from far-off exponents: on the 32 x 32 test sphere,
+cold LM started at shininess 120 (true 5) or 128 (true 3) stalls at max_steps with 20-40x
+relative errors, while the warm-started fit converges in 9 and 1 steps; on torus-256 cold LM
+converges from all five far-off starts (8-27 steps), the warm start in 1-7. `fit` uses it by
+default for that robustness; pass `warm_start=False` for speed.
 """
 
 from __future__ import annotations
@@ -44,13 +55,36 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from difflight._numerics import safe_divide
+
 from ._free import FreeParam
 
-__all__ = ["linear_slots", "warm_start", "compressed_warm_start", "SHININESS_GRID"]
+__all__ = ["linear_slots", "warm_start", "compressed_warm_start", "refined_exponent",
+           "SHININESS_GRID"]
 
 SHININESS_GRID = (1.0, 3.0, 8.0, 16.0, 32.0, 64.0, 128.0)
 _EPS = 1e-2
 SATURATED = 1.0 - 1e-6   # a target at least this bright may be clamped: not in the solve
+
+
+def refined_exponent(losses, grid=SHININESS_GRID):
+    """One step of parabolic interpolation in log(shininess) from the grid's losses.
+
+    `losses[k]` is the loss of the colour solve at `grid[k]` (ascending). The parabola goes
+    through the best grid point and its two neighbours (at an end of the grid: the three end
+    points); its vertex, kept inside their bracket, is returned. Where the three are not
+    convex (or a loss is not finite) the best grid exponent itself is returned."""
+    t = jnp.log(jnp.asarray(grid, losses.dtype))
+    L = jnp.where(jnp.isfinite(losses), losses, jnp.inf)
+    j = jnp.argmin(L)
+    b = jnp.clip(j, 1, len(grid) - 2)
+    ta, tb, tc = t[b - 1], t[b], t[b + 1]
+    la, lb, lc = L[b - 1], L[b], L[b + 1]
+    fab = (lb - la) / (tb - ta)                  # divided differences (grid spacing > 0)
+    curv = ((lc - lb) / (tc - tb) - fab) / (tc - ta)
+    ok = jnp.isfinite(curv) & (curv > 0)
+    vertex = 0.5 * (ta + tb) - safe_divide(fab, 2.0 * curv)
+    return jnp.exp(jnp.where(ok, jnp.clip(vertex, ta, tc), t[j]))
 
 
 def linear_slots(params: tuple[FreeParam, ...]):
@@ -115,14 +149,22 @@ def warm_start(residual, z0, saturated, params: tuple[FreeParam, ...], *, grid: 
         delta = jnp.linalg.pinv(Bm.T @ Bm, hermitian=True) @ (Bm.T @ rhs)
         k = jnp.clip(_EPS + delta, 0.0, 1.0)
         z = z_base.at[cols].set(k)
-        return z, loss(z)
+        # the loss on the kept rows after clipping (`compressed_warm_start`'s ranking): what
+        # the exponent's refinement interpolates, in both implementations alike
+        pred = 0.5 * jnp.sum(jnp.square(Bm @ (k - _EPS) - rhs))
+        return z, loss(z), pred
 
     candidates = [z_eps]
     if grid and shin is not None:
         for a in SHININESS_GRID:
             candidates.append(z_eps.at[shin].set(a / scale_shin))
     zs = jnp.stack(candidates)
-    best_z, best_l = jax.lax.map(solve_for, zs)
+    best_z, best_l, pred = jax.lax.map(solve_for, zs)
+    if grid and shin is not None:
+        # between the grid's exponents (`refined_exponent`): one more candidate
+        z_r, l_r, _ = solve_for(z_eps.at[shin].set(refined_exponent(pred[1:]) / scale_shin))
+        best_z = jnp.concatenate([best_z, z_r[None]])
+        best_l = jnp.concatenate([best_l, l_r[None]])
     i = jnp.argmin(jnp.where(jnp.isfinite(best_l), best_l, jnp.inf))
     z_ws, l_ws = best_z[i], best_l[i]
     l0 = loss(z0)
@@ -226,11 +268,19 @@ def compressed_warm_start(blocks_of_x, x0, z0, keep, pattern, block_channels,
     exps = [a0]
     if grid and shin is not None:
         exps += [jnp.asarray(a, dtype) for a in SHININESS_GRID]
-    ks, pred = jax.lax.map(solve_for, jnp.stack(exps))
+    exps = jnp.stack(exps)
+    ks, pred = jax.lax.map(solve_for, exps)
+    if grid and shin is not None:
+        # between the grid's exponents (`refined_exponent`): one more candidate
+        a_r = refined_exponent(pred[1:])
+        k_r, p_r = solve_for(a_r)
+        exps = jnp.concatenate([exps, a_r[None]])
+        ks = jnp.concatenate([ks, k_r[None]])
+        pred = jnp.concatenate([pred, p_r[None]])
     i = jnp.argmin(jnp.where(jnp.isfinite(pred), pred, jnp.inf))
     x_ws = x_eps.at[cols].set(ks[i])
     if shin is not None:
-        x_ws = x_ws.at[shin].set(jnp.stack(exps)[i])
+        x_ws = x_ws.at[shin].set(exps[i])
     l_ws, l0 = loss(x_ws), loss(x0)
     z_ws = z0.at[cols].set(ks[i])
     if shin is not None:

@@ -46,6 +46,15 @@ def test_metal_recovered():
     assert np.max(material_rel_error(r, METAL)) < 1e-3, r.summary()
 
 
+def test_metal_recovered_with_the_default_warm_start():
+    # the shininess grid alone started LM at shininess 128 and specular red 1.0 (both bounds),
+    # from where it crawled to max_steps with a 28% error (`fitting._warmstart`)
+    tgt = _target(METAL)
+    r = fitting.fit(sphere_scene(WRONG_FOR_METAL), tgt)
+    assert r.success, r.summary()
+    assert np.max(material_rel_error(r, METAL)) < 1e-3, r.summary()
+
+
 def test_matte_reports_shininess_undetermined():
     tgt = _target(MATTE)
     r = fitting.fit(sphere_scene(WRONG), tgt, warm_start=False)

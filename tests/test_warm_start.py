@@ -9,14 +9,15 @@ import dataclasses
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
-from fit_scenes import PLASTIC, WRONG, sphere_scene, with_material
+from fit_scenes import METAL, PLASTIC, WRONG, WRONG_FOR_METAL, sphere_scene, with_material
 
 import difflight as dl
 import fitting
 from fitting import _fit as FF
-from fitting._warmstart import warm_start
+from fitting._warmstart import SHININESS_GRID, refined_exponent, warm_start
 
 NO_TERMS = dataclasses.replace(FF.default_backend(), lighting_terms=None,
                                shade_terms=None, live_pixels=None, shade_live=None)
@@ -80,3 +81,33 @@ def test_without_the_grid_and_in_a_fit():
     np.testing.assert_allclose(a.param_history[0], b.param_history[0], rtol=1e-8, atol=1e-10)
     cold = fitting.fit(start, target, **dict(kw, warm_start=False))
     assert a.history[0] < 0.1 * cold.history[0]
+
+
+def test_refined_exponent_is_the_vertex_of_the_parabola_in_log_shininess():
+    grid = np.asarray(SHININESS_GRID)
+    for best in (2.0, 12.0, 45.0, 100.0):          # inside a bracket, and past the last point
+        losses = jnp.asarray((np.log(grid) - np.log(best)) ** 2 + 0.3)
+        np.testing.assert_allclose(float(refined_exponent(losses)), best, rtol=1e-10)
+    # kept inside the bracket of the three points
+    far = jnp.asarray((np.log(grid) - np.log(1000.0)) ** 2)
+    assert float(refined_exponent(far)) == pytest.approx(grid[-1])
+    # not convex, or a non-finite loss beside the best: the best grid exponent itself
+    concave = jnp.asarray([10.0, 9.9, 9.7, 9.4, 9.0, 8.5, 7.9])   # best at the end
+    assert float(refined_exponent(concave)) == pytest.approx(grid[-1])
+    tie = jnp.asarray([3.0, 2.0, 1.0, 1.0, 1.0, 2.0, 3.0])     # a vertex between the ties
+    assert float(refined_exponent(tie)) == pytest.approx(np.sqrt(grid[2] * grid[3]))
+    flat = jnp.ones(7)                                          # no curvature
+    assert float(refined_exponent(flat)) == pytest.approx(grid[0])
+    nan = jnp.asarray([5.0, 4.0, 3.0, 1.0, np.nan, 6.0, 7.0])
+    assert float(refined_exponent(nan)) == pytest.approx(grid[3])
+
+
+def test_the_warm_start_lands_between_the_grid_exponents():
+    # metal-like: true shininess 100, between the grid's 64 and 128; the best grid exponent
+    # is the bound 128 (specular red clipped to 1.0 there), the refined one is near 100
+    truth = sphere_scene(METAL)
+    target = np.array(dl.render(truth))
+    pb, new, old = _starts(sphere_scene(WRONG_FOR_METAL), target)
+    _check(pb, new, old)
+    shin = float(np.asarray(new[0])[-1]) * pb.structure.params[-1].scale
+    assert abs(shin - 100.0) < 3.0, shin
