@@ -47,6 +47,7 @@ import optimistix as optx
 from difflight._tracing import count_trace
 
 from . import _free as F
+from ._cutoff import cutoff_intervals
 from ._normal_lm import NormalLevenbergMarquardt
 from ._result import FitResult, ParameterRow
 from ._solve import ProgressHook, compiled, history_size, solve_loop
@@ -59,7 +60,7 @@ from ._solvers import (
     result_name,
 )
 from ._sparse_jac import channel_pattern, sparse_normal_equations
-from ._uncertainty import NOISE_8BIT, analyse
+from ._uncertainty import NOISE_8BIT, analyse, noise_threshold
 from ._warmstart import SATURATED as _SATURATED
 from ._warmstart import compressed_warm_start
 from ._warmstart import warm_start as _warm_start
@@ -628,8 +629,13 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
         message = extra_message(name) + f" (RMS {rms:.3g} > rms_tol {rms_tol:.3g})"
     warnings: list[str] = []
     if "R" in out:
+        intervals = {}
+        if any(p.keys[-1] == "spot_cutoff" for p in params):
+            thr = noise_threshold(float(out["rss_live"]), int(out["m_live"]),
+                                  int(np.asarray(out["R"]).shape[1]), noise)
+            intervals = cutoff_intervals(st, problem.data, F, xs, thr)
         unc = analyse(out["R"], out["G"], F.local_scales(params, xs), float(out["rss_live"]),
-                      int(out["m_live"]), params, noise=noise)
+                      int(out["m_live"]), params, noise=noise, intervals=intervals)
         stderr, und, sigma = unc.stderr, unc.undetermined, unc.sigma
         warnings += unc.warnings()
         combos = [c[0] for c in unc.combinations]

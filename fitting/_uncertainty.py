@@ -19,6 +19,10 @@ Each undetermined combination is reported by the fields with a large share in `v
 standard error and the `undetermined` flag. The others' errors come from the pseudo-inverse on
 the determined subspace, mapped to scene components with the chart's Jacobian `G`
 (`cov_x = G cov G^T`).
+
+A spot cutoff fitted with a soft cone edge also gets the interval of cutoffs that GL's hard
+edge cannot tell apart (`fitting._cutoff`): where it is wider than the Jacobian says, its
+spread is the standard error.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ import numpy as np
 
 from ._free import FreeParam
 
-__all__ = ["Uncertainty", "analyse", "NOISE_8BIT"]
+__all__ = ["Uncertainty", "analyse", "noise_threshold", "residual_sigma", "NOISE_8BIT"]
 
 NOISE_8BIT = 1.0 / (255.0 * np.sqrt(12.0))
 _SHARE = 0.3
@@ -53,9 +57,10 @@ class Uncertainty:
     sigma: float
     singular_values: np.ndarray
     threshold: float
+    notes: list = dataclasses.field(default_factory=list)
 
     def warnings(self) -> list[str]:
-        out = []
+        out = list(self.notes)
         for fields, comps, s, _ in self.combinations:
             what = " x ".join(fields)
             listed = ", ".join(comps[:_LISTED])
@@ -81,12 +86,29 @@ def _merge(combos):
     return [tuple(e) for e in out.values()]
 
 
+def residual_sigma(rss: float, m: int, n: int) -> float:
+    """`sqrt(RSS / (m - n))`, inf without degrees of freedom."""
+    dof = m - n
+    return float(np.sqrt(rss / dof)) if dof > 0 else float("inf")
+
+
+def noise_threshold(rss: float, m: int, n: int, noise: float | None = NOISE_8BIT) -> float:
+    """The change of the residual vector (2-norm) below which the targets cannot tell two
+    parameter values apart: `max(sigma, noise)` (0 when both are 0)."""
+    sigma = residual_sigma(rss, m, n)
+    return max(sigma if np.isfinite(sigma) else 0.0, noise or 0.0)
+
+
 def analyse(R: np.ndarray, G: np.ndarray, scales: np.ndarray, rss: float, m: int,
-            params: Sequence[FreeParam], noise: float | None = NOISE_8BIT) -> Uncertainty:
+            params: Sequence[FreeParam], noise: float | None = NOISE_8BIT,
+            intervals: dict | None = None) -> Uncertainty:
     """Standard errors and undetermined combinations from `R` (J = QR) at the solution.
 
     `G` is the (n_comp, n_local) Jacobian of scene components w.r.t. local coordinates,
-    `scales` the (n_local,) scale per local coordinate.
+    `scales` the (n_local,) scale per local coordinate. `intervals`: per index into `params`
+    of a one-component parameter, the `(lo, hi)` of values the targets cannot tell from the
+    solution (`fitting._cutoff`); its standard error is at least the spread of a uniform
+    distribution over it, `(hi - lo) / sqrt(12)`.
     """
     R = np.asarray(R, np.float64)
     G = np.asarray(G, np.float64)
@@ -94,14 +116,13 @@ def analyse(R: np.ndarray, G: np.ndarray, scales: np.ndarray, rss: float, m: int
     local_names = [nm for p in params for nm in p.local_names]
     local_field = [p.path for p in params for _ in range(p.n_local)]
     comp_field = [p.path for p in params for _ in range(p.n_comp)]
-    dof = m - n
-    sigma = float(np.sqrt(rss / dof)) if dof > 0 else float("inf")
+    sigma = residual_sigma(rss, m, n)
     A = R * scales[None, :]
     if not np.all(np.isfinite(A)):
         A = np.where(np.isfinite(A), A, 0.0)
     _, s, Vt = np.linalg.svd(A, full_matrices=True)
     s = np.concatenate([s, np.zeros(n - s.size)])
-    threshold = max(sigma if np.isfinite(sigma) else 0.0, noise or 0.0)
+    threshold = noise_threshold(rss, m, n, noise)
     if threshold == 0.0:
         threshold = 1e-12 * (s[0] if s.size else 1.0)
     und_local = np.zeros(n, bool)
@@ -131,5 +152,16 @@ def analyse(R: np.ndarray, G: np.ndarray, scales: np.ndarray, rss: float, m: int
         und_comp |= np.asarray([f == local_field[j] for f in comp_field]) & (
             np.asarray([p.kind == "direction" for p in params for _ in range(p.n_comp)]))
     stderr = np.where(und_comp, np.inf, stderr)
+    notes = []
+    offsets = np.concatenate([[0], np.cumsum([p.n_comp for p in params])])
+    for i, (lo, hi) in (intervals or {}).items():
+        k = int(offsets[i])
+        spread = (hi - lo) / np.sqrt(12.0)
+        if not und_comp[k] and spread > stderr[k]:
+            notes.append(f"every {params[i].path} in [{lo:.4g}, {hi:.4g}] renders the "
+                         f"targets alike with GL's hard cone edge; its standard error is that "
+                         f"interval's spread, {spread:.2g} (the soft edge's Jacobian gave "
+                         f"{stderr[k]:.2g})")
+            stderr[k] = spread
     return Uncertainty(stderr=stderr, undetermined=und_comp, combinations=_merge(combos),
-                       sigma=sigma, singular_values=s, threshold=float(threshold))
+                       sigma=sigma, singular_values=s, threshold=float(threshold), notes=notes)

@@ -103,6 +103,30 @@ def test_cone_edge_outside_the_image_leaves_the_cutoff_undetermined():
     np.testing.assert_allclose(r.value("lights[0].spot_exponent"), 10.0, rtol=1e-4)
 
 
+def test_a_cone_edge_no_pixel_sees_gets_the_interval_gl_allows_as_its_error():
+    """A spot cone (25 degrees) a little wider than the lit part of a torus: every cutoff
+    from ~24 degrees up renders the target alike with GL's hard edge. The soft edge's tails
+    reach the lit pixels, so the Jacobian alone gave 28.08 +- 0.06 (`fitting._cutoff`)."""
+    def scene(cutoff, exponent, direction, linear):
+        light = dl.Light.spot((0.0, -1.5, 3.0), direction, cutoff, exponent,
+                              diffuse=(1, 1, 1, 1), specular=(1, 1, 1, 1),
+                              linear_attenuation=linear)
+        return dl.Scene(objects=[dl.Object(mesh=dl.torus(1.0, 0.4, 32, 16), material=PLASTIC,
+                                           shading="phong")],
+                        lights=[light], camera=dl.Camera.look_at((0.0, -3.0, 2.5)),
+                        width=64, height=64, raster=dl.RasterSettings(mode="hard"))
+    tgt = dl.render(scene(25.0, 8.0, (0.0, 0.4, -1.0), 0.1))
+    free = ["lights[0].spot_cutoff", "lights[0].spot_exponent", "lights[0].spot_direction",
+            "lights[0].linear_attenuation"]
+    r = fitting.fit(scene(35.0, 2.0, (0.2, 0.2, -1.0), 0.3), tgt, free=free)
+    np.testing.assert_allclose(r.value("lights[0].spot_exponent"), 8.0, rtol=1e-3)
+    row = {p.name: p for p in r.parameters}["lights[0].spot_cutoff"]
+    note = [w for w in r.warnings if "renders the targets alike" in w]
+    assert len(note) == 1 and "[23.7" in note[0] and ", 90]" in note[0], r.warnings
+    assert row.stderr == pytest.approx((90.0 - 23.73) / np.sqrt(12.0), rel=1e-3)
+    assert abs(row.value - 25.0) < row.stderr
+
+
 # --- the ambiguity -------------------------------------------------------------------------
 
 _GREY = jnp.asarray([0.3, 0.3, 0.3, 1.0])
