@@ -153,6 +153,17 @@ def with_headroom(plan: RasterPlan, n_tiles: int, headroom: float) -> RasterPlan
                                    for lo, hi, n in plan.phases))
 
 
+def with_room(plan: RasterPlan, n_tiles: int, headroom: float) -> RasterPlan:
+    """`with_headroom`, and the faces per tile and (tile, face) pairs scaled by `headroom` too
+    (powers of two; the last scan phase runs to the new faces per tile): for geometry that
+    moves more than a little, e.g. a fit of a pose or of the soft edge's sigma."""
+    M = _pow2(math.ceil(plan.faces_per_tile * headroom))
+    grown = with_headroom(plan, n_tiles, headroom)
+    phases = grown.phases[:-1] + ((grown.phases[-1][0], M, grown.phases[-1][2]),)
+    return RasterPlan(faces_per_tile=M, pairs=_pow2(math.ceil(plan.pairs * headroom)),
+                      exact=False, phases=phases)
+
+
 def _phases(counts: np.ndarray, M: int, n_tiles: int, tile_pixels: int
             ) -> tuple[tuple[int, int, int], ...]:
     """Scan phases `(first round, end round, tiles)` over tiles sorted by face count.

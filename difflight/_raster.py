@@ -67,6 +67,7 @@ from ._binning import (
     raster_plan,
     tile_count,
     with_headroom,
+    with_room,
 )
 from ._candidates import edge_table, n_candidates, tile_candidates
 from ._compact import _round_up, capacity, materialize, materialize_index, scatter, select
@@ -376,6 +377,16 @@ def rasterize(scene) -> Fragments:
             "rasterize: inside jit more candidate slots are filled than RasterSettings.slots; "
             "take difflight.plan_for_jit(scene) outside jit again, with more headroom")
     return _interpolate(geo, face, n_slots, normals, slots)
+
+
+def plan_for_moving(scene, headroom: float):
+    """`plan_for_jit`, with every capacity scaled by `headroom` (`_binning.with_room`: faces
+    per tile and (tile, face) pairs too, not only the scan's tiles and the slots). For
+    `fitting.fit` when the visibility moves (free geometry, camera or soft raster settings)."""
+    p = plan_for_jit(scene, headroom)
+    return dataclasses.replace(p, raster=dataclasses.replace(
+        p.raster, plan=with_room(raster_plan(geometry(scene)), tile_count(geometry(scene)),
+                                 headroom)))
 
 
 def plan_for_jit(scene, headroom: float = 1.25):

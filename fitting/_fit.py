@@ -38,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -222,6 +223,39 @@ def _check_same(params, other, t):
                          "(same number of objects and lights needed at the free paths)")
 
 
+_PLAN_HEADROOM = 2.0        # the first binning plan's headroom when the visibility moves
+_PLAN_RETRIES = 3           # then doubled this many times (4, 8, 16) on an overflow
+_OVERFLOW = ("needs more binning room", "more candidate slots are filled")
+
+
+def _planned(scene, headroom: float):
+    """`scene` with the binning plan and slots of its concrete geometry, every capacity
+    scaled by `headroom` (`difflight._raster.plan_for_moving`). Without one the program
+    rasterises with the fallback sizes (4 tiles per face), which a soft raster's margin
+    outgrows: a pose or sigma fit in soft mode raised from inside the solve."""
+    from difflight._raster import plan_for_moving
+    return plan_for_moving(scene, headroom)
+
+
+@dataclasses.dataclass(frozen=True)
+class _PlannedView:
+    """A `views` function whose scenes rasterise with the plan of its start view (hashable:
+    equal functions and plans give one compiled program)."""
+
+    fn: Callable
+    plan: Any
+    slots: int | None
+
+    def __call__(self, scene):
+        v = self.fn(scene)
+        return dataclasses.replace(v, raster=dataclasses.replace(v.raster, plan=self.plan,
+                                                                 slots=self.slots))
+
+
+def _plan_overflow(err: Exception) -> bool:
+    return any(m in str(err) for m in _OVERFLOW)
+
+
 def _softness(params, x0, spot_softness) -> float:
     """The spot-edge width (cosine units) when a cutoff is free: given, or by default 2% of
     the start cone's `1 - cos(cutoff)` (in [1e-4, 1e-2])."""
@@ -239,11 +273,14 @@ def _softness(params, x0, spot_softness) -> float:
 
 def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
             backend: Backend | None = None, spot_softness: float | None = None,
-            reuse: Problem | None = None) -> Problem:
+            reuse: Problem | None = None, plan_headroom: float | None = None) -> Problem:
     """Validate inputs, rasterise once (fast path), derive effects: everything outside the jit.
 
     `reuse`: a Problem of the same scene and views whose effects and fragments are taken
-    as they are (only targets, masks and weights are new).
+    as they are (only targets, masks and weights are new). `plan_headroom`: when the
+    visibility moves (not the fast path) and the scenes are difflight's, each view renders
+    inside the program with a binning plan of its start geometry with this headroom
+    (`_planned`); None: the rasteriser's fallback sizes.
     """
     t_start = time.perf_counter()
     backend = backend or default_backend()
@@ -266,6 +303,9 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
     fast = all(p.shading for p in params)
     terms = (fast and backend.lighting_terms is not None and backend.shade_terms is not None
              and all(p.in_material for p in params))
+    plan = (plan_headroom is not None and not fast and reuse is None
+            and backend.render is default_backend().render)
+    main_scene = _planned(scene, plan_headroom) if plan else scene
     view_fns, view_scenes, frags, effects, tgts, wts, chans = [], [], [], [], [], [], []
     backgrounds = []
     term_list = []
@@ -300,6 +340,11 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
             frags.append(backend.rasterize(vs) if fast else None)
             if terms:   # once per fit, shared by the warm start and the solve (_fit docs)
                 term_list.append(backend.lighting_terms(vs, frags[-1], effects=effects[-1]))
+        if plan and fn is not None:
+            p_vs = _planned(vs, plan_headroom)
+            fn = _PlannedView(fn, p_vs.raster.plan, p_vs.raster.slots)
+        elif plan and v is not None:
+            vs = _planned(vs, plan_headroom)
         view_fns.append(fn)
         backgrounds.append(vs.background)
         view_scenes.append(None if fn is not None else (None if v is None else vs))
@@ -317,7 +362,7 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
     structure = Structure(params=params, effects=tuple(effects), view_fns=tuple(view_fns),
                           fast=fast, channels=tuple(chans), backend=backend, terms=terms,
                           solver_dtype=np.dtype(sdtype).name)
-    data = dict(scene=scene, views=tuple(view_scenes), frags=tuple(frags), targets=tuple(tgts),
+    data = dict(scene=main_scene, views=tuple(view_scenes), frags=tuple(frags), targets=tuple(tgts),
                 weights=tuple(wts), consts=consts)
     if terms:
         data["terms"] = tuple(term_list)
@@ -681,6 +726,37 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
                      spot_softness=_effects_softness(st.effects))
 
 
+def _solve(problem: Problem, solver, opt, rtol, atol, warm_start, max_steps, progress,
+           uncertainty):
+    """The warm start and the solve of a prepared problem: `(out, solver, compile seconds,
+    solve seconds (warm start included), warm start seconds)`."""
+    st = problem.structure
+    opt = solver_for(solver, opt, problem, rtol, atol)
+    compile_time = warm_time = 0.0
+    z0 = problem.z0
+    if warm_start:
+        tree = (st, warm_start is True or warm_start == "grid", problem.data, z0)
+        exe, c = compiled("fit_warm_start", warm_program, tree)
+        compile_time += c
+        t0 = time.perf_counter()
+        z0, _ = jax.block_until_ready(exe(tree))
+        warm_time = time.perf_counter() - t0
+    cfg = Config(history=history_size(max_steps), least_squares=is_least_squares(opt),
+                 progress=progress is not None, uncertainty=uncertainty)
+    data = dict(problem.data, max_steps=jnp.asarray(max_steps, jnp.int32))
+    tree = (st, cfg, opt, data, z0)
+    exe, c = compiled("fit", solve_program, tree)
+    compile_time += c
+    t0 = time.perf_counter()
+    if progress is not None:
+        ProgressHook.begin(progress)
+    try:
+        out = _block(exe(tree))
+    finally:
+        ProgressHook.end()
+    return out, opt, compile_time, time.perf_counter() - t0 + warm_time, warm_time
+
+
 # --- the public entry point --------------------------------------------------------------------
 
 def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
@@ -729,33 +805,30 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
     rtol, atol = default_tolerances(scene, rtol, atol)
     opt = make_solver(solver, rtol, atol, learning_rate)
     solver_name = solver if isinstance(solver, str) else type(solver).__name__
-    problem = prepare(scene, targets, free, views=views, masks=masks, weights=weights,
-                      backend=backend, spot_softness=spot_softness)
-    st = problem.structure
-    opt = solver_for(solver, opt, problem, rtol, atol)
-    compile_time = warm_time = 0.0
-    z0 = problem.z0
-    if warm_start:
-        tree = (st, warm_start is True or warm_start == "grid", problem.data, z0)
-        exe, c = compiled("fit_warm_start", warm_program, tree)
-        compile_time += c
-        t0 = time.perf_counter()
-        z0, _ = jax.block_until_ready(exe(tree))
-        warm_time = time.perf_counter() - t0
-    cfg = Config(history=history_size(max_steps), least_squares=is_least_squares(opt),
-                 progress=progress is not None, uncertainty=uncertainty)
-    data = dict(problem.data, max_steps=jnp.asarray(max_steps, jnp.int32))
-    tree = (st, cfg, opt, data, z0)
-    exe, c = compiled("fit", solve_program, tree)
-    compile_time += c
-    t0 = time.perf_counter()
-    if progress is not None:
-        ProgressHook.begin(progress)
-    try:
-        out = _block(exe(tree))
-    finally:
-        ProgressHook.end()
-    solve_time = time.perf_counter() - t0 + warm_time
+    compile_time = 0.0
+    headroom = _PLAN_HEADROOM
+    for attempt in range(_PLAN_RETRIES + 1):
+        t_attempt = time.perf_counter()
+        problem = prepare(scene, targets, free, views=views, masks=masks, weights=weights,
+                          backend=backend, spot_softness=spot_softness, plan_headroom=headroom)
+        try:
+            out, opt_used, c, solve_time, warm_time = _solve(problem, solver, opt, rtol, atol,
+                                                             warm_start, max_steps, progress,
+                                                             uncertainty)
+            compile_time += c
+            break
+        except Exception as e:   # the run-time check of a binning plan the geometry outgrew
+            if not _plan_overflow(e) or problem.structure.fast:
+                raise
+            compile_time += time.perf_counter() - t_attempt   # (mostly compiling)
+            if attempt == _PLAN_RETRIES:
+                raise ValueError(
+                    f"the fit moved the visibility (geometry, camera or soft edge) beyond the "
+                    f"rasteriser's binning plan, taken from the start with {headroom:g}x "
+                    "headroom: start closer to the targets or free fewer of those "
+                    "parameters") from None
+            headroom *= 2.0
+    opt = opt_used
     return build_result(problem, out, solver_name=solver_name, rms_tol=rms_tol, noise=noise,
                         compile_time=compile_time, solve_time=solve_time, warm_time=warm_time,
                         scene=scene, views=views,

@@ -1,0 +1,51 @@
+"""Fits whose parameters move the visibility (pose, camera, soft-edge sigma): the program
+rasterises inside the solve, on a binning plan taken from the start (`fitting._fit._planned`).
+
+Without one it rasterised with the fallback sizes (4 tiles per face), which a soft raster's
+margin outgrows: a sigma or pose fit in soft mode raised an XLA runtime error from inside
+the solve."""
+
+import equinox as eqx
+import numpy as np
+import pytest
+from fit_scenes import PLASTIC, sphere_scene
+
+import difflight as dl
+import fitting
+from fitting import _fit as FF
+
+
+def _soft(sigma, n=24):
+    s = sphere_scene(PLASTIC, mode="soft", n=n)
+    return eqx.tree_at(lambda s: s.raster, s, dl.RasterSettings(mode="soft", sigma=sigma,
+                                                                gamma=0.1))
+
+
+def test_a_soft_edge_sigma_fit():
+    tgt = np.asarray(dl.render(_soft(1.5)))
+    r = fitting.fit(_soft(0.2), tgt, free=["raster.sigma"])
+    assert r.success and not r.fast_path, r.summary()
+    np.testing.assert_allclose(r.value("raster.sigma"), 1.5, rtol=1e-6)
+    # the fitted scene is the caller's, with no plan of the fit's in it
+    assert r.scene.raster.plan is None and r.scene.raster.slots is None
+
+
+def test_a_pose_fit_in_soft_mode():
+    truth = eqx.tree_at(lambda s: s.objects[0].transform, _soft(0.3), dl.translate((0.1, -0.05, 0)))
+    tgt = np.asarray(dl.render(truth))
+    r = fitting.fit(_soft(0.3), tgt, free=["objects[0].transform[0][3]",
+                                           "objects[0].transform[1][3]"])
+    assert r.success, r.summary()
+    np.testing.assert_allclose(r.value("objects[0].transform"), [0.1, -0.05], atol=2e-3)
+
+
+@pytest.mark.slow
+def test_an_outgrown_plan_is_retried_with_more_headroom_then_refused(monkeypatch):
+    tgt = np.asarray(dl.render(_soft(1.5)))
+    monkeypatch.setattr(FF, "_PLAN_HEADROOM", 1.0)      # sigma 0.2 -> 1.5 outgrows it
+    r = fitting.fit(_soft(0.2), tgt, free=["raster.sigma"])
+    assert r.success, r.summary()
+    np.testing.assert_allclose(r.value("raster.sigma"), 1.5, rtol=1e-6)
+    monkeypatch.setattr(FF, "_PLAN_RETRIES", 0)
+    with pytest.raises(ValueError, match="beyond the rasteriser's binning plan"):
+        fitting.fit(_soft(0.2), tgt, free=["raster.sigma"])
