@@ -35,8 +35,10 @@ from jax.sharding import PartitionSpec as P
 from difflight._tracing import count_trace
 
 from ._fit import (
+    _PLAN_HEADROOM,
     RMS_TOL,
     Config,
+    _plan_overflow,
     _targets_list,
     build_result,
     default_tolerances,
@@ -197,10 +199,13 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
 
     problems = []
     for b in range(B):
+        # one start scene: the visibility's binning plan of its start (`fit`); several: the
+        # rasteriser's fallback sizes (per-item plans would differ in structure)
         problems.append(prepare(scene_list[b], items[b], free, views=views, masks=masks_l[b],
                                 weights=weights_l[b], backend=backend,
                                 spot_softness=spot_softness,
-                                reuse=problems[0] if shared_scene and b else None))
+                                reuse=problems[0] if shared_scene and b else None,
+                                plan_headroom=_PLAN_HEADROOM if shared_scene else None))
     st = problems[0].structure
     opt = solver_for(solver, opt, problems[0], rtol, atol)
     for b, p in enumerate(problems[1:], 1):
@@ -249,6 +254,12 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
         t0 = time.perf_counter()
         outs = _run_on_devices(exes, trees, devices)
         solve_time = time.perf_counter() - t0 + warm_time
+    except Exception as e:   # the run-time check of a binning plan the geometry outgrew
+        if not _plan_overflow(e):
+            raise
+        raise ValueError("fit_batch: the fit moved the visibility (geometry, camera or soft "
+                         "edge) beyond the rasteriser's binning plan; fit these items one by "
+                         "one with fitting.fit (it retries with more headroom)") from None
     finally:
         ProgressHook.end()
     sharding = NamedSharding(Mesh(np.asarray(devices), ("batch",)), P("batch"))

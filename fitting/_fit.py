@@ -305,7 +305,8 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
              and all(p.in_material for p in params))
     plan = (plan_headroom is not None and not fast and reuse is None
             and backend.render is default_backend().render)
-    main_scene = _planned(scene, plan_headroom) if plan else scene
+    main_scene = (reuse.data["scene"] if reuse is not None
+                  else _planned(scene, plan_headroom) if plan else scene)
     view_fns, view_scenes, frags, effects, tgts, wts, chans = [], [], [], [], [], [], []
     backgrounds = []
     term_list = []
@@ -340,7 +341,10 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
             frags.append(backend.rasterize(vs) if fast else None)
             if terms:   # once per fit, shared by the warm start and the solve (_fit docs)
                 term_list.append(backend.lighting_terms(vs, frags[-1], effects=effects[-1]))
-        if plan and fn is not None:
+        if reuse is not None:       # (its plans too)
+            fn = reuse.structure.view_fns[t]
+            vs = reuse.data["views"][t] if reuse.data["views"][t] is not None else vs
+        elif plan and fn is not None:
             p_vs = _planned(vs, plan_headroom)
             fn = _PlannedView(fn, p_vs.raster.plan, p_vs.raster.slots)
         elif plan and v is not None:
