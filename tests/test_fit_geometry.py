@@ -51,16 +51,19 @@ def test_an_outgrown_plan_is_retried_with_more_headroom_then_refused(monkeypatch
         fitting.fit(_soft(0.2), tgt, free=["raster.sigma"])
 
 
-def test_a_batch_and_a_views_function_share_the_start_plan():
+def test_a_views_function_keeps_its_own_plan_and_one_program():
+    def side(s):
+        return eqx.tree_at(lambda s: s.camera, s, dl.Camera.look_at((2.5, -2.0, 2.0)))
+    tv = [np.asarray(dl.render(_soft(1.5, n=16))), np.asarray(dl.render(side(_soft(1.5, n=16))))]
+    a = fitting.fit(_soft(0.2, n=16), tv, free=["raster.sigma"], views=[None, side])
+    b = fitting.fit(_soft(0.2, n=16), tv, free=["raster.sigma"], views=[None, side])
+    assert a.success and b.compile_time == 0.0     # the wrapped views function is one program
+    np.testing.assert_allclose(a.value("raster.sigma"), 1.5, rtol=2e-3)
+
+
+@pytest.mark.slow
+def test_a_batch_of_one_start_scene_shares_its_plan():
     tg = np.stack([np.asarray(dl.render(_soft(s))) for s in (0.8, 1.5)])
     r = fitting.fit_batch(_soft(0.2), tg, free=["raster.sigma"])
     np.testing.assert_allclose([x.value("raster.sigma")[0] for x in r.results], [0.8, 1.5],
                                rtol=1e-6)
-
-    def side(s):
-        return eqx.tree_at(lambda s: s.camera, s, dl.Camera.look_at((2.5, -2.0, 2.0)))
-    tv = [np.asarray(dl.render(_soft(1.5))), np.asarray(dl.render(side(_soft(1.5))))]
-    a = fitting.fit(_soft(0.2), tv, free=["raster.sigma"], views=[None, side])
-    b = fitting.fit(_soft(0.2), tv, free=["raster.sigma"], views=[None, side])
-    assert a.success and b.compile_time == 0.0     # the wrapped views function is one program
-    np.testing.assert_allclose(a.value("raster.sigma"), 1.5, rtol=2e-3)
