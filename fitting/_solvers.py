@@ -82,6 +82,8 @@ def make_solver(solver, rtol: float, atol: float, learning_rate: float = 1e-2):
     for n, v in (("rtol", rtol), ("atol", atol), ("learning_rate", learning_rate)):
         if not (isinstance(v, int | float) and v >= 0 and v == v and v != float("inf")):
             raise ValueError(f"{n} = {v!r} must be a finite number >= 0")
+    if not learning_rate > 0:   # Adam with a zero rate never moves, and "converges" at once
+        raise ValueError(f"learning_rate = {learning_rate!r} must be > 0")
     return _named(solver.lower(), float(rtol), float(atol), float(learning_rate))
 
 

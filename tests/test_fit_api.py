@@ -137,6 +137,10 @@ def test_bad_targets_and_options():
         fitting.fit(s, np.zeros((32, 32, 3)), views=[s, s], backend=points_backend())
     with pytest.raises(ValueError, match="masks\\[0\\] has shape"):
         fitting.fit(s, np.zeros((32, 32, 3)), masks=np.ones((8, 8)), backend=points_backend())
+    # Adam with a zero rate never moved and reported "converged"
+    with pytest.raises(ValueError, match="learning_rate = 0.0 must be > 0"):
+        fitting.fit(s, np.zeros((32, 32, 3)), solver="adam", learning_rate=0.0,
+                    backend=points_backend())
 
 
 # --- uncertainty maths -------------------------------------------------------------------------
