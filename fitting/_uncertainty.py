@@ -140,11 +140,16 @@ def analyse(R: np.ndarray, G: np.ndarray, scales: np.ndarray, rss: float, m: int
         combos.append((fields, comps, float(s[i]), v))
     det = s >= threshold
     Vd = Vt[det]
-    # cov of the scaled coordinates u = delta / scales: sigma^2 V diag(1/s^2) V^T
-    cov_u = (Vd.T / s[det] ** 2) @ Vd * (sigma ** 2 if np.isfinite(sigma) else np.inf)
-    cov_local = cov_u * scales[:, None] * scales[None, :]
-    cov_x = G @ cov_local @ G.T
-    stderr = np.sqrt(np.maximum(np.diag(cov_x), 0.0)) if cov_x.size else np.zeros(0)
+    if np.isfinite(sigma):
+        # cov of the scaled coordinates u = delta / scales: sigma^2 V diag(1/s^2) V^T
+        cov_u = (Vd.T / s[det] ** 2) @ Vd * sigma ** 2
+        cov_local = cov_u * scales[:, None] * scales[None, :]
+        cov_x = G @ cov_local @ G.T
+        stderr = np.sqrt(np.maximum(np.diag(cov_x), 0.0)) if cov_x.size else np.zeros(0)
+    else:
+        # no degrees of freedom (no more live residuals than parameters): no error estimate
+        # (inf times the covariance's zeros made NaNs and a RuntimeWarning)
+        stderr = np.full(G.shape[0], np.inf)
     # A component is undetermined if any undetermined local coordinate moves it.
     und_comp = np.zeros(G.shape[0], bool)
     for j in np.flatnonzero(und_local):

@@ -4,6 +4,8 @@ The solver tests use the analytic `points_backend` (GL's equation on sphere poin
 rasteriser) so each compiled program is small; the image tests are in test_fit_*.py.
 """
 
+import warnings
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -180,6 +182,15 @@ def test_exact_ambiguity_is_named_and_gets_inf():
     assert unc.combinations[0][0] == ("p0", "p1")
     assert np.isinf(unc.stderr[:2]).all() and np.isfinite(unc.stderr[2])
     assert "p0 x p1" in unc.warnings()[0]
+
+
+def test_no_degrees_of_freedom_gives_inf_errors_without_a_warning():
+    # m <= n live residuals (e.g. only a colour's alpha free: no residual moves with it)
+    J = np.asarray([[1.0, 0.0], [0.0, 0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")      # it was a NaN and a RuntimeWarning
+        unc = analyse(np.linalg.qr(J, mode="r"), np.eye(2), np.ones(2), 0.0, 1, _params(2))
+    assert np.isinf(unc.stderr).all() and np.isinf(unc.sigma)
 
 
 # --- solvers on the analytic model ----------------------------------------------------------
