@@ -5,7 +5,7 @@ cosine units, `difflight._lighting`), because GL's hard edge has no gradient. Th
 tails reach every lit pixel, so the Jacobian at the solution sees the cutoff even where no
 pixel is near the cone's edge, and its standard error came out confidently small: a spot whose
 cone (25 degrees) was wider than the lit part of a torus was fitted to 28.08 +- 0.06 degrees,
-while every cutoff from 24 to beyond 35 degrees rendered the target's pixels alike.
+while every cutoff from 23.7 up to 90 degrees rendered the target's pixels alike.
 
 `cutoff_intervals` asks GL's equation instead. From the fitted value it steps the cutoff
 outwards (0.01 degrees, doubling) on each side, with the hard edge and everything else as

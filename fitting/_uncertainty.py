@@ -49,6 +49,7 @@ class Uncertainty:
     - `combinations`: one entry per undetermined combination: (field names, component names,
       the singular value `s`, the singular vector over local coordinates).
     - `sigma`: the residual standard deviation `sqrt(RSS / (m - n))`; `singular_values`: of `J S`.
+    - `notes`: further warnings (a spot cutoff's interval, `fitting._cutoff`).
     """
 
     stderr: np.ndarray
