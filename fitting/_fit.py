@@ -61,6 +61,7 @@ from ._solvers import (
     result_name,
 )
 from ._sparse_jac import channel_pattern, sparse_normal_equations
+from ._truncation import truncation_warning
 from ._uncertainty import NOISE_8BIT, analyse, noise_threshold
 from ._warmstart import SATURATED as _SATURATED
 from ._warmstart import compressed_warm_start
@@ -717,6 +718,10 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
             fitted_views.append(v(fitted))
         else:
             fitted_views.append(F.set_values(v, params, [jnp.asarray(a) for a in xs]))
+    if not st.fast:     # the visibility moved: did the soft raster's K candidates truncate?
+        w = truncation_warning([fitted] if views is None else fitted_views, st.backend.rasterize)
+        if w is not None:
+            warnings.append(w)
     hist = np.asarray(out["history"])[:steps]
     phist = np.asarray(out["param_history"])[:steps]
     return FitResult(scene=fitted, views=fitted_views, parameters=rows, result=name, code=code,

@@ -13,6 +13,7 @@ from fit_scenes import PLASTIC, sphere_scene
 import difflight as dl
 import fitting
 from fitting import _fit as FF
+from fitting._truncation import kept_weight_share, truncation_warning
 
 
 def _soft(sigma, n=24):
@@ -37,6 +38,22 @@ def test_a_pose_fit_in_soft_mode():
                                            "objects[0].transform[1][3]"])
     assert r.success, r.summary()
     np.testing.assert_allclose(r.value("objects[0].transform"), [0.1, -0.05], atol=2e-3)
+    # K = 8 truncates on this sphere: the result says so (`fitting._truncation`)
+    assert any("raise RasterSettings.candidates" in w for w in r.warnings), r.warnings
+
+
+def test_the_truncation_warning_follows_the_kept_weights():
+    def soft(K):
+        s = sphere_scene(PLASTIC, mode="soft", n=24)
+        return eqx.tree_at(lambda s: s.raster, s, dl.RasterSettings(mode="soft", sigma=0.3,
+                                                                    gamma=0.1, candidates=K))
+    n8, share8 = kept_weight_share(dl.rasterize(soft(8)))
+    n64, share64 = kept_weight_share(dl.rasterize(soft(64)))
+    assert n8 > 100 and share8 > 0.1 and n64 == 0 and share64 < 1e-6
+    w = truncation_warning([soft(8)], dl.rasterize)
+    assert w is not None and f"in {n8} samples" in w and "K = 8" in w
+    assert truncation_warning([soft(64)], dl.rasterize) is None
+    assert truncation_warning([sphere_scene(PLASTIC, n=24)], dl.rasterize) is None   # hard
 
 
 @pytest.mark.slow
