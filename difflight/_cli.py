@@ -30,7 +30,8 @@ def build_parser() -> Parser:
         "render", help="render a scene file to an image",
         description="Render SCENE.json (the scene file format is in the README) to an image: "
                     "RGB composited over the background, alpha = coverage, 8-bit values "
-                    "quantised as a GL framebuffer stores them (no gamma).")
+                    "quantised as a GL framebuffer stores them (no gamma). Computed in float64 "
+                    "(as fit-material).")
     r.add_argument("scene", metavar="SCENE.json", help="the scene file")
     r.add_argument("-o", "--out", metavar="OUT.png", required=True,
                    help="the image to write (.png, or .exr where imageio has an EXR backend); "
@@ -94,6 +95,13 @@ def main(argv: list[str] | None = None) -> int:
     """The `difflight` console script."""
     # one render per process: compile time dominates (see _xla.py); the user's XLA_FLAGS win
     os.environ.setdefault("XLA_FLAGS", quick_compile_flags())
+    import jax
+
+    # float64, as fit-material computes: a soft render's K candidates can differ between
+    # float32 and float64 where two faces' keys are within rounding, and the pixel then jumps
+    # (up to 0.11 on the demo torus in soft mode), so a float32 target did not fit its own
+    # scene in fit-material
+    jax.config.update("jax_enable_x64", True)
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:

@@ -14,6 +14,7 @@ import difflight as dl
 from difflight._cli import build_parser, main
 from difflight._image_io import quantize
 from difflight._png16 import png_header
+from difflight._scene_io import read_scene_file
 
 
 def _options(parser: argparse.ArgumentParser, sub: str | None = None):
@@ -39,12 +40,10 @@ def test_render_writes_what_difflight_renders(scene_dir):
     assert "wrote out.png (32x32, hard" in r8.stdout
     got = dl.load_image(scene_dir / "out.png")
     assert got.shape == (32, 32, 4)
-    # The same scene rendered here (float64) and quantised as GL stores 8 bits; the command
-    # renders in float32, so a value on a rounding boundary may land one level off.
+    # The same scene rendered here (float64, as the command renders) and quantised as GL
+    # stores 8 bits
     want = quantize(np.asarray(dl.render(dl.load_scene(scene_dir / "scene.json"))), 8) / 255.0
-    diff = np.abs(got - want)
-    assert diff.max() <= 1 / 255 + 1e-12
-    assert np.mean(diff == 0) >= 0.99
+    np.testing.assert_array_equal(got, want)
     assert 0.1 < got[..., 3].mean() < 0.9 and set(np.unique(got[..., 3])) <= {0.0, 1.0}
 
     assert r16.returncode == 0, str(r16)
@@ -54,6 +53,12 @@ def test_render_writes_what_difflight_renders(scene_dir):
     assert wide.shape == (24, 48, 4)
     alpha = wide[..., 3]
     assert np.any((alpha > 0.01) & (alpha < 0.99))     # soft coverage at the silhouette
+    # float64: in float32 a soft render's K candidates could differ where two faces' keys
+    # are within rounding (fit-material computes in float64)
+    wide_scene = read_scene_file(scene_dir / "scene.json",
+                                 {"raster": {"mode": "soft"}, "width": 48, "height": 24}).scene
+    want16 = quantize(np.asarray(dl.render(wide_scene)), 16)
+    np.testing.assert_array_equal(np.round(wide * 65535), want16)
     assert json.loads((scene_dir / "scene.json").read_text()) == base_doc()   # input as it was
 
 
