@@ -383,10 +383,7 @@ def plan_for_moving(scene, headroom: float):
     """`plan_for_jit`, with every capacity scaled by `headroom` (`_binning.with_room`: faces
     per tile and (tile, face) pairs too, not only the scan's tiles and the slots). For
     `fitting.fit` when the visibility moves (free geometry, camera or soft raster settings)."""
-    p = plan_for_jit(scene, headroom)
-    return dataclasses.replace(p, raster=dataclasses.replace(
-        p.raster, plan=with_room(raster_plan(geometry(scene)), tile_count(geometry(scene)),
-                                 headroom)))
+    return _with_plan(scene, headroom, with_room, "plan_for_moving")
 
 
 def plan_for_jit(scene, headroom: float = 1.25):
@@ -403,15 +400,21 @@ def plan_for_jit(scene, headroom: float = 1.25):
     outgrows the plan raises at run time, naming this function. Only the static sizes are
     stored: the scene's values stay as they are (traced ones may differ).
     """
+    return _with_plan(scene, headroom, with_headroom, "plan_for_jit")
+
+
+def _with_plan(scene, headroom: float, grow, name: str):
+    """`scene` with `grow(plan, n_tiles, headroom)` of its concrete geometry's binning plan
+    and its filled slot count times `headroom` in `RasterSettings.plan` / `slots`."""
     if not headroom >= 1.0:
-        raise ValueError(f"plan_for_jit: headroom = {headroom!r} must be >= 1")
+        raise ValueError(f"{name}: headroom = {headroom!r} must be >= 1")
     geo = geometry(scene)
     plan = raster_plan(geo)
     if not plan.exact:
-        raise ValueError("plan_for_jit: the scene's geometry is traced; call it outside jit "
-                         "on a concrete scene")
+        raise ValueError(f"{name}: the scene's geometry is traced; call it outside jit on a "
+                         "concrete scene")
     face = np.asarray(visibility(_stopped(geo), plan))
     slots = min(face.size, _round_up(int(np.ceil(np.count_nonzero(face >= 0) * headroom))))
-    r = dataclasses.replace(scene.raster, plan=with_headroom(plan, tile_count(geo), headroom),
+    r = dataclasses.replace(scene.raster, plan=grow(plan, tile_count(geo), headroom),
                             slots=slots)
     return dataclasses.replace(scene, raster=r)

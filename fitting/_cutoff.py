@@ -25,28 +25,25 @@ from collections.abc import Sequence
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["cutoff_intervals", "hard_effects"]
+from . import _free as F
+from ._views import target_scenes
+
+__all__ = ["cutoff_intervals"]
 
 _FIRST_STEP = 0.01    # degrees
 _BISECTIONS = 8
 
 
-def hard_effects(effects):
+def _hard_effects(effects):
     """Per target the effects with GL's hard cone edge (`spot_softness` 0)."""
     return tuple(tuple(dataclasses.replace(e, spot_softness=0.0) for e in per)
                  for per in effects)
 
 
-def _residual_images(st, data, F, values, effects):
+def _residual_images(st, data, values, effects):
     """Per target the weighted (H, W, C) render with `values` (scene units) under `effects`."""
     out = []
-    for t in range(len(st.effects)):
-        fn = st.view_fns[t]
-        if fn is not None:
-            sc = fn(F.set_values(data["scene"], st.params, values))
-        else:
-            base = data["views"][t] if data["views"][t] is not None else data["scene"]
-            sc = F.set_values(base, st.params, values)
+    for t, sc in enumerate(target_scenes(st, data, values)):
         if st.fast:
             img = st.backend.shade_fragments(sc, data["frags"][t], effects=effects[t])
         else:
@@ -57,27 +54,27 @@ def _residual_images(st, data, F, values, effects):
     return out
 
 
-def cutoff_intervals(st, data, F, xs: Sequence[np.ndarray], threshold: float) -> dict:
+def cutoff_intervals(st, data, xs: Sequence[np.ndarray], threshold: float) -> dict:
     """Per free spot cutoff (its index in `st.params`): the interval `(lo, hi)` of cutoffs,
     degrees, around the fitted `xs` whose hard-edged renders of all targets differ from the
-    fitted one's by less than `threshold` (2-norm of the weighted residual change)."""
-    eff = hard_effects(st.effects)
+    fitted one's by less than `threshold` (2-norm of the weighted residual change). For fits
+    whose effects soften the cone edge (the caller checks)."""
+    eff = _hard_effects(st.effects)
     dtype = np.dtype(F.dtype_of(data["scene"]))
     values = [jnp.asarray(x, dtype) for x in xs]
-    ref = _residual_images(st, data, F, values, eff)
+    ref = _residual_images(st, data, values, eff)
 
     def alike(i, c):
         vals = list(values)
         vals[i] = jnp.asarray([c], dtype)
-        imgs = _residual_images(st, data, F, vals, eff)
+        imgs = _residual_images(st, data, vals, eff)
         change = np.sqrt(sum(float(np.sum((a - b) ** 2)) for a, b in zip(imgs, ref,
                                                                           strict=True)))
         return change < threshold
 
     out = {}
     for i, p in enumerate(st.params):
-        if p.keys[-1] != "spot_cutoff" or not st.effects or not any(
-                getattr(e, "spot_softness", 0.0) > 0 for per in st.effects for e in per):
+        if p.keys[-1] != "spot_cutoff":
             continue
         c0 = float(np.asarray(xs[i])[0])
         ends = []

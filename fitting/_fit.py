@@ -63,6 +63,7 @@ from ._solvers import (
 from ._sparse_jac import channel_pattern, sparse_normal_equations
 from ._truncation import truncation_warning
 from ._uncertainty import NOISE_8BIT, analyse, noise_threshold
+from ._views import target_scenes
 from ._warmstart import SATURATED as _SATURATED
 from ._warmstart import compressed_warm_start
 from ._warmstart import warm_start as _warm_start
@@ -449,16 +450,7 @@ def residual_blocks(st: Structure, data: dict, values: list) -> list:
     """`model_residual`'s rows in blocks: on the live rows one (P,) block per target and
     channel, otherwise one (H * W * C,) block per target."""
     out = []
-    main = None
-    for t in range(len(st.effects)):
-        fn = st.view_fns[t]
-        if fn is not None:
-            if main is None:
-                main = F.set_values(data["scene"], st.params, values)
-            sc = fn(main)
-        else:
-            base = data["views"][t] if data["views"][t] is not None else data["scene"]
-            sc = F.set_values(base, st.params, values)
+    for t, sc in enumerate(target_scenes(st, data, values)):
         n_ch = len(st.channels[t])  # (0, 1, 2) or (0, 1, 2, 3): a slice, not a gather
         if "terms" in data and "live" in data:
             args = (sc, data["frags"][t], data["terms"][t], data["live"][t], st.effects[t])
@@ -680,10 +672,10 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
     warnings: list[str] = []
     if "R" in out:
         intervals = {}
-        if any(p.keys[-1] == "spot_cutoff" for p in params):
+        if _effects_softness(st.effects) > 0:      # a free cutoff's soft cone edge
             thr = noise_threshold(float(out["rss_live"]), int(out["m_live"]),
                                   int(np.asarray(out["R"]).shape[1]), noise)
-            intervals = cutoff_intervals(st, problem.data, F, xs, thr)
+            intervals = cutoff_intervals(st, problem.data, xs, thr)
         unc = analyse(out["R"], out["G"], F.local_scales(params, xs), float(out["rss_live"]),
                       int(out["m_live"]), params, noise=noise, intervals=intervals)
         stderr, und, sigma = unc.stderr, unc.undetermined, unc.sigma
