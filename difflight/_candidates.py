@@ -14,10 +14,11 @@ materialised (pixels, M) array followed by `top_k` costs tens of nanoseconds per
   (the near plane clips per fragment).
 - soft: the K largest selection keys, kept sorted by insertion (packed with the face's
   position in the tile list into one int32, see `tile_candidates`). The key estimates the
-  softmax logit `log D + z_n / gamma` of `_raster.py` as `min(0, s|s| / sigma) + (1 - z) /
-  gamma`, `s` the signed distance to the nearest edge *line* (exact inside, a lower bound of
-  the distance outside), so the kept candidates are those with the largest weights. A face
-  qualifies within the margin distance `m` of its triangle.
+  softmax logit `log D + z_n / gamma` of `_raster.py` as `-d^2 / sigma + (1 - z) / gamma`
+  outside the triangle (`d` the distance to it: to its nearest edge *segment*) and `(1 - z) /
+  gamma` inside: `min(0, x)` for `log_sigmoid(x)`, within log 2 of it, so the kept candidates
+  are those with the largest weights up to that factor. A face qualifies where its nearest
+  edge line is within the margin distance `m` (as the binning's enlarged boxes take it).
 """
 
 from __future__ import annotations
@@ -31,10 +32,12 @@ from ._numerics import safe_divide
 __all__ = ["edge_table", "n_candidates", "tile_candidates", "PACKED_TABLE"]
 
 
-def edge_table(fs):
+def edge_table(fs, along: bool = False):
     """Per face, as separate (F,) arrays: edge coefficients (a, b, c) with `e = a x + b y + c`
     >= 0 inside, top-left flags and 1/|edge| for the three edges, then 1/|A|, the corner depths
-    and validity.
+    and validity; with `along`, then per edge (alpha, beta, gamma) with `t = alpha x + beta y +
+    gamma` the position along the edge (0 and 1 at its ends), for the distance to the edge
+    *segment* (soft mode's keys).
 
     Each edge's coefficients are computed from its endpoints in a canonical order (lexicographic
     on (x, y)) and then negated as needed, so two triangles sharing an edge get exactly opposite
@@ -43,7 +46,7 @@ def edge_table(fs):
     """
     x, y = fs["x"], fs["y"]
     s = jnp.where(fs["area"] > 0, 1.0, -1.0)
-    cols = []
+    cols, tcols = [], []
     for i in range(3):
         px, py = x[(i + 1) % 3], y[(i + 1) % 3]
         qx, qy = x[(i + 2) % 3], y[(i + 2) % 3]
@@ -61,9 +64,13 @@ def edge_table(fs):
         top_left = (dy < 0) | ((dy == 0) & (dx < 0))
         inv_len = safe_divide(1.0, jnp.sqrt(dx * dx + dy * dy))
         cols += [a, b, c, top_left.astype(a.dtype), inv_len]
+        # t = (P - A).(B - A) / |B - A|^2
+        ex, ey = bx - ax, by - ay
+        il2 = inv_len * inv_len
+        tcols += [ex * il2, ey * il2, -(ax * ex + ay * ey) * il2]
     inv_area = safe_divide(1.0, jnp.abs(fs["area"]))
     cols += [inv_area, fs["z"][0], fs["z"][1], fs["z"][2], fs["valid"].astype(inv_area.dtype)]
-    return tuple(cols)  # 20 arrays of shape (F,)
+    return tuple(cols + tcols) if along else tuple(cols)   # 20 (29) arrays of shape (F,)
 
 
 PACKED_TABLE = True  # one row gather of the (F, 20) table per phase (bench_layout.py measured
@@ -94,13 +101,14 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
 
     - hard: the nearest covering face, `z < z_best` (GL_LESS against the depth cleared to 1;
       ties keep the earlier face, as GL's draw order does);
-    - soft: the K largest selection keys `min(0, s |s| / sigma) + (1 - z) / gamma`, an
-      estimate of the softmax logit `log D + z_n / gamma` (`s` the signed distance to the
-      nearest edge line, output pixels); a face qualifies within the margin distance of the
-      triangle. The key (float32, mapped to an order-preserving int32) carries the round
-      index in its low `ceil(log2 M)` bits (ties then keep the earlier face), so one int32
-      per slot holds key and face, and inserting into the sorted K slots is one `min` and one
-      `max` per slot: `new_0 = max(x, k_0)`, `new_j = max(min(x, k_{j-1}), k_j)`.
+    - soft: the K largest selection keys `-d^2 / sigma + (1 - z) / gamma` (`d` the distance
+      outside the triangle, to its nearest edge segment, 0 inside; output pixels), an
+      estimate of the softmax logit `log D + z_n / gamma`; a face qualifies within the margin
+      distance of the triangle (of its nearest edge line). The key (float32, mapped to an
+      order-preserving int32) carries the round index in its low `ceil(log2 M)` bits (ties
+      then keep the earlier face), so one int32 per slot holds key and face, and inserting
+      into the sorted K slots is one `min` and one `max` per slot: `new_0 = max(x, k_0)`,
+      `new_j = max(min(x, k_{j-1}), k_j)`.
 
     Tiles are sorted by face count (descending) so that the rounds of each phase run over a
     prefix of them only (see `_binning._phases`).
@@ -142,21 +150,32 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
         d = fetch(ids)
         inside = (ids >= 0)[..., None] & (d[19] > 0)
         es = []
-        sd = None
+        sd = d2 = None
         for i in range(3):
             a, b, c, _, il = (d[5 * i + k] for k in range(5))
             e = a * X + b * Y + c
             es.append(e)
             di = e * il
             sd = di if sd is None else jnp.minimum(sd, di)
+            # squared distance to the edge segment: the line's, plus the part of the edge's
+            # direction beyond its ends
+            t = d[20 + 3 * i] * X + d[21 + 3 * i] * Y + d[22 + 3 * i]
+            beyond = safe_divide(jnp.maximum(jnp.maximum(-t, t - 1.0), 0.0), il)
+            di2 = di * di + beyond * beyond
+            d2 = di2 if d2 is None else jnp.minimum(d2, di2)
         z0, z1, z2 = d[16], d[17], d[18]
         lc = [jnp.maximum(e, 0.0) for e in es]
         tot = lc[0] + lc[1] + lc[2]
         good = tot > 0
         z = jnp.where(good, (lc[0] * z0 + lc[1] * z1 + lc[2] * z2)
                       / jnp.where(good, tot, 1.0), (z0 + z1 + z2) / 3.0)
+        # outside, the distance to the triangle is that to its nearest edge segment (the
+        # nearest edge *line* can be much nearer: a thin face's key then overestimated its
+        # weight by up to 26 nats and pushed out the face holding most of a pixel's weight)
+        # (a face qualifies by its nearest edge line, as the binning's enlarged boxes do)
+        outside = sd < 0
         inside = inside & (sd >= -margin) & (z >= 0) & (z < 1)
-        key = jnp.minimum(sd * jnp.abs(sd) * inv_sig, 0.0) + (1.0 - z) * inv_gam
+        key = jnp.where(outside, -d2 * inv_sig, 0.0) + (1.0 - z) * inv_gam
         return jnp.where(inside, (_sortable(key) & ~low) | (low - m[:, None, None]), _NONE)
 
     def insert(carry, x):

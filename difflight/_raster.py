@@ -268,7 +268,8 @@ def visibility(scene, plan: RasterPlan) -> Int[Array, "HS WS K"]:
     fs = face_setup(scene, clip, faces)
     m = margin(scene.raster, clip.dtype)
     tile_faces, counts, overflow, grid = bin_faces(scene, fs, m, plan)
-    face = tile_candidates(scene, edge_table(fs), tile_faces, counts, plan, grid, m)
+    face = tile_candidates(scene, edge_table(fs, along=scene.raster.mode == "soft"),
+                           tile_faces, counts, plan, grid, m)
     if not plan.exact:
         face = eqx.error_if(
             face, overflow | phase_overflow(plan, counts),

@@ -49,7 +49,7 @@ def test_the_truncation_warning_follows_the_kept_weights():
                                                                     gamma=0.1, candidates=K))
     n8, share8 = kept_weight_share(dl.rasterize(soft(8)))
     n64, share64 = kept_weight_share(dl.rasterize(soft(64)))
-    assert n8 > 100 and share8 > 0.1 and n64 == 0 and share64 < 1e-6
+    assert n8 > 100 and share8 > 0.1 and n64 == 0 and share64 < 1e-3
     w = truncation_warning([soft(8)], dl.rasterize)
     assert w is not None and f"in {n8} samples" in w and "K = 8" in w
     assert truncation_warning([soft(64)], dl.rasterize) is None

@@ -177,6 +177,30 @@ def test_soft_weights_sum_to_one_and_coverage_in_unit_interval():
         assert np.all(np.asarray(fr.weight)[np.asarray(fr.face) < 0] == 0.0)
 
 
+def test_soft_candidates_keep_the_faces_with_the_largest_weights():
+    """The K kept candidates hold (nearly) the K largest weights of the K = 32 raster. The
+    selection key used the distance to the nearest edge *line* outside a triangle, which a
+    thin face's extended edge makes far too small: K = 4 and K = 8 each dropped, somewhere,
+    the face holding all of a pixel's weight (lost weight 1.0 against the best choice)."""
+    cam = dl.Camera.look_at((0.0, -3.0, 2.5), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), fovy=45.0)
+
+    def scene(K):
+        return dl.Scene(objects=[dl.Object(dl.uv_sphere(0.6, 12, 6),
+                                           transform=dl.translate((0.8, -0.3, 0.4)))],
+                        lights=[dl.Light.point((2.0, -2.0, 3.0))], camera=cam, width=32,
+                        height=32, raster=dl.RasterSettings(mode="soft", sigma=1.0,
+                                                            gamma=1e-4, candidates=K))
+
+    ref = dl.rasterize(scene(32))
+    f_ref, w_ref = np.asarray(ref.face), np.asarray(ref.weight)
+    for K in (4, 8):
+        f = np.asarray(dl.rasterize(scene(K)).face)
+        kept = (f_ref[..., :, None] == f[..., None, :]).any(-1) & (f_ref >= 0)
+        best = -np.sort(-w_ref, axis=-1)[..., :K].sum(-1)
+        lost = best - (w_ref * kept).sum(-1)
+        assert lost.max() < 0.05, (K, lost.max())
+
+
 def test_soft_tends_to_hard_as_sigma_and_gamma_vanish():
     hard = np.asarray(dl.render(_torus_scene("hard")))
     errs = []

@@ -44,10 +44,21 @@ def _loss(theta, **kw):
 
 
 def _fd(f, x, idx):
+    """Central differences with step H, or 10 H where the step straddles a jump of the
+    render: the soft raster keeps K candidates per pixel, and where two faces swap ranks in
+    the K-th place the render jumps by the weight of the one leaving (a loss change of 4e-7
+    within 1e-6 of THETA's eye.x). A jump shows as one-sided differences that disagree far
+    beyond the curvature's `h f''`."""
+    f0 = f(x)
     out = []
     for i in idx:
-        e = jnp.zeros_like(x).at[i].set(H)
-        out.append((f(x + e) - f(x - e)) / (2 * H))
+        for h in (H, 10 * H):
+            e = jnp.zeros_like(x).at[i].set(h)
+            fp, fm = f(x + e), f(x - e)
+            fwd, bwd = (fp - f0) / h, (f0 - fm) / h
+            if abs(fwd - bwd) <= 1e-3 * (1.0 + abs(fwd + bwd)):
+                break
+        out.append((fp - fm) / (2 * h))
     return np.asarray(out)
 
 
