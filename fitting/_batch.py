@@ -22,6 +22,7 @@ compiled in parallel threads; the same code runs on one CPU, many GPUs, or
 from __future__ import annotations
 
 import dataclasses
+import numbers
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -41,13 +42,14 @@ from ._fit import (
     _plan_overflow,
     _targets_list,
     build_result,
+    check_options,
     default_tolerances,
+    is_compressed,
     prepare,
     solve_core,
     solver_for,
     warm_core,
 )
-from ._normal_lm import NormalLevenbergMarquardt
 from ._result import FitResult
 from ._solve import ProgressHook, compiled, history_size
 from ._solvers import is_least_squares, make_solver
@@ -175,12 +177,13 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
       images (one per view; `views` is shared by all items).
     - `masks`, `weights`: None or a list of B entries, each what `fit` takes.
     - `devices`: the devices to spread the batch over (default: all local devices).
-    - `progress(step, loss, elapsed)`: called with per-item arrays of steps and losses.
+    - `progress(step, loss, elapsed)`: called after each step of each item that is still
+      running, with that item's step number and loss (scalars; the items' calls interleave,
+      in no stated order, and carry no item index).
 
     **Returns:** a `BatchFitResult`.
     """
-    if not isinstance(max_steps, int) or max_steps < 1:
-        raise ValueError(f"max_steps = {max_steps!r} must be a positive integer")
+    max_steps = check_options(max_steps, rms_tol, noise)
     items = _targets_list(targets)
     B = len(items)
     if B == 0:
@@ -193,19 +196,27 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
     opt = make_solver(solver, rtol, atol, learning_rate)
     solver_name = solver if isinstance(solver, str) else type(solver).__name__
     masks_l = [None] * B if masks is None else list(masks)
-    weights_l = [None] * B if weights is None else list(weights)
+    # a number weights every item alike, as in `fit`
+    weights_l = ([None] * B if weights is None else [weights] * B
+                 if isinstance(weights, numbers.Real) else list(weights))
     if len(masks_l) != B or len(weights_l) != B:
         raise ValueError("fit_batch: give one mask and one weight entry per item")
+    if devices is not None and len(list(devices)) == 0:
+        raise ValueError("fit_batch: devices is empty; give at least one device, or None "
+                         "for all local devices")
 
     problems = []
     for b in range(B):
         # one start scene: the visibility's binning plan of its start (`fit`); several: the
         # rasteriser's fallback sizes (per-item plans would differ in structure)
-        problems.append(prepare(scene_list[b], items[b], free, views=views, masks=masks_l[b],
-                                weights=weights_l[b], backend=backend,
-                                spot_softness=spot_softness,
-                                reuse=problems[0] if shared_scene and b else None,
-                                plan_headroom=_PLAN_HEADROOM if shared_scene else None))
+        try:
+            problems.append(prepare(scene_list[b], items[b], free, views=views,
+                                    masks=masks_l[b], weights=weights_l[b], backend=backend,
+                                    spot_softness=spot_softness,
+                                    reuse=problems[0] if shared_scene and b else None,
+                                    plan_headroom=_PLAN_HEADROOM if shared_scene else None))
+        except ValueError as e:     # name the item: each item's targets count from 0
+            raise ValueError(f"fit_batch: item {b}: {e}") from None
     st = problems[0].structure
     opt = solver_for(solver, opt, problems[0], rtol, atol)
     for b, p in enumerate(problems[1:], 1):
@@ -273,6 +284,6 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
                                     noise=noise, compile_time=compile_time,
                                     solve_time=solve_time, warm_time=warm_time,
                                     scene=scene_list[b], views=views,
-                                    compressed=isinstance(opt, NormalLevenbergMarquardt)))
+                                    compressed=is_compressed(opt, problems[b])))
     return BatchFitResult(results=results, compile_time=compile_time, solve_time=solve_time,
                           devices=n_dev, sharding=sharding, output_devices=out_devices)

@@ -28,7 +28,7 @@ import numpy as np
 from . import _free as F
 from ._views import target_scenes
 
-__all__ = ["cutoff_intervals"]
+__all__ = ["cutoff_intervals", "hard_rss", "polish_cutoffs"]
 
 _FIRST_STEP = 0.01    # degrees
 _BISECTIONS = 8
@@ -52,6 +52,69 @@ def _residual_images(st, data, values, effects):
         out.append(np.asarray(img[..., :n_ch], np.float64)
                    * np.asarray(data["weights"][t], np.float64))
     return out
+
+
+def hard_rss(st, data, xs: Sequence[np.ndarray]) -> float:
+    """The residual sum of squares of the fitted values `xs` rendered with GL's hard cone
+    edge: what the returned scene renders (the fit's own RSS is that of the soft edge)."""
+    dtype = np.dtype(F.dtype_of(data["scene"]))
+    imgs = _residual_images(st, data, [jnp.asarray(x, dtype) for x in xs],
+                            _hard_effects(st.effects))
+    return float(sum(np.sum((a - np.asarray(t, np.float64) * np.asarray(w, np.float64)) ** 2)
+                     for a, t, w in zip(imgs, data["targets"], data["weights"], strict=True)))
+
+
+def _edge_width(c: float, softness: float) -> float:
+    """The soft edge's width in degrees at cutoff `c`: `softness` is in cosine units."""
+    return float(np.degrees(softness / max(np.sin(np.radians(c)), 1e-3)))
+
+
+def polish_cutoffs(st, data, xs: Sequence[np.ndarray], softness: float, n: int = 6,
+                   levels: int = 6) -> list[np.ndarray]:
+    """`xs` with each free spot cutoff moved to where, within three soft-edge widths of the
+    fit, its hard-edged renders fit the targets best, where that beats the fitted value.
+
+    The soft edge biases the cutoff by a fraction of its width (a plane under a spot of 20
+    degrees: fitted 20.0195, whose GL render then missed the target by RMS 0.026 on the cone's
+    rim, while every cutoff in [19.98, 20.01] renders it exactly). The hard edge's residual is
+    a step function of the cutoff (a pixel enters the cone at each step), about unimodal
+    around the best cutoff, so a grid of `2 n + 1` cutoffs zooms in on its best point (`levels`
+    times, to each grid's neighbours of it) until the best value spans several grid points:
+    the middle of that run is taken.
+    """
+    xs = [np.asarray(x, np.float64).copy() for x in xs]
+    for i, p in enumerate(st.params):
+        if p.keys[-1] != "spot_cutoff":
+            continue
+
+        def rss_at(c, i=i):
+            vals = list(xs)
+            vals[i] = np.asarray([c])
+            return hard_rss(st, data, vals)
+
+        c0 = float(xs[i][0])
+        r0 = rss_at(c0)
+        lo, hi = c0 - 3.0 * _edge_width(c0, softness), c0 + 3.0 * _edge_width(c0, softness)
+        best_c, best_r = c0, r0
+        for _ in range(levels):
+            grid = np.clip(np.linspace(lo, hi, 2 * n + 1), p.lo, p.hi)
+            r = np.asarray([rss_at(c) for c in grid])
+            b = int(np.argmin(r))
+            tie = 1e-12 * max(r[b], 1e-300)
+            a, e = b, b                    # the run of equal residuals around the best
+            while a > 0 and abs(r[a - 1] - r[b]) <= tie:
+                a -= 1
+            while e < grid.size - 1 and abs(r[e + 1] - r[b]) <= tie:
+                e += 1
+            if r[b] < best_r:
+                best_c, best_r = 0.5 * (grid[a] + grid[e]), float(r[b])
+            if e - a >= 2:                 # inside the best step: resolved
+                break
+            step = grid[1] - grid[0]
+            lo, hi = grid[a] - step, grid[e] + step
+        if best_r < r0 * (1.0 - 1e-9):
+            xs[i][0] = best_c
+    return xs
 
 
 def cutoff_intervals(st, data, xs: Sequence[np.ndarray], threshold: float) -> dict:

@@ -36,7 +36,10 @@ lambda s: s.camera, s, cam2)`). Without `views`, every target is compared with `
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -48,7 +51,7 @@ import optimistix as optx
 from difflight._tracing import count_trace
 
 from . import _free as F
-from ._cutoff import cutoff_intervals
+from ._cutoff import cutoff_intervals, hard_rss, polish_cutoffs
 from ._normal_lm import NormalLevenbergMarquardt
 from ._result import FitResult, ParameterRow
 from ._solve import ProgressHook, compiled, history_size, solve_loop
@@ -153,6 +156,10 @@ def _image_array(t, dtype, what: str) -> np.ndarray:
                          f"{a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{what} contains NaN or inf; give finite pixel values")
+    if a.size and a.max() > 2.0:
+        warnings.warn(f"{what} has values up to {a.max():.4g}, but targets are compared with "
+                      "renders in [0, 1]; divide 8-bit values by 255 (uint8 and uint16 "
+                      "arrays are scaled already)", stacklevel=3)
     return a
 
 
@@ -174,9 +181,11 @@ def _per_target(x, n: int, what: str) -> list:
         if len(x) != n:
             raise ValueError(f"{what}: got {len(x)} for {n} targets; give one per target")
         return list(x)
-    if n == 1:
-        return [x]
     a = np.asarray(x)
+    if n == 1:
+        # one target: its entry, or a stack of one ((1, H, W) masks, (1, H, W, C) weights)
+        stacked = a.ndim == (3 if what == "masks" else 4) and a.shape[0] == 1
+        return [a[0] if stacked else x]
     if a.shape[0] == n:
         return list(a)
     raise ValueError(f"{what}: give one per target ({n} targets), as a list")
@@ -191,8 +200,14 @@ def _weight_array(mask, weight, shape, n_ch: int, t: int) -> np.ndarray:
             m = m[..., 0]
         if m.shape != (H, W):
             raise ValueError(f"masks[{t}] has shape {m.shape}; it must be (H, W) = {(H, W)}")
-        w = w * (m.astype(np.float64) > 0)[..., None] if m.dtype == bool else w * np.asarray(
-            m, np.float64)[..., None]
+        if m.dtype != bool:
+            # a mask selects (0 = left out), whatever its scale: a PNG's 0/255 mask is not a
+            # weight of 255 (give weights for that)
+            m = np.asarray(m, np.float64)
+            if not np.all(np.isfinite(m)) or np.any(m < 0):
+                raise ValueError(f"masks[{t}] must be boolean or finite values >= 0 (0 leaves "
+                                 "a pixel out); give weights to weight pixels")
+        w = w * (m > 0)[..., None]
     if weight is not None:
         g = np.asarray(weight, np.float64)
         if g.ndim == 0:
@@ -425,6 +440,23 @@ def solver_dtype(scene_dtype):
     return jnp.float64 if jax.config.jax_enable_x64 else jnp.dtype(scene_dtype)
 
 
+MAX_STEPS = 1_000_000
+
+
+def check_options(max_steps, rms_tol, noise) -> int:
+    """`max_steps` as an int, after checking it and `rms_tol`, `noise` (ValueError naming the
+    argument; NumPy scalars are numbers too)."""
+    if (not isinstance(max_steps, numbers.Integral) or isinstance(max_steps, bool)
+            or not 1 <= max_steps <= MAX_STEPS):
+        raise ValueError(f"max_steps = {max_steps!r} must be a positive integer, at most "
+                         f"{MAX_STEPS:,} (the histories hold one entry per step)")
+    for name, v in (("rms_tol", rms_tol), ("noise", noise)):
+        if v is not None and not (isinstance(v, numbers.Real) and not isinstance(v, bool)
+                                  and math.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} = {v!r} must be a finite number >= 0, or None")
+    return int(max_steps)
+
+
 def default_tolerances(scene, rtol, atol) -> tuple[float, float]:
     """`rtol`, `atol` with None replaced by the scene's dtype default: 1e-8 in float64, 1e-5 in
     float32. The solver's steps cannot be smaller than the dtype's resolution, and a
@@ -557,24 +589,31 @@ def _normal_equations(st: Structure, data: dict):
 
 
 def solver_for(solver, opt, problem: Problem, rtol: float, atol: float):
-    """`opt`, or for the names "lm", "gn", "dogleg" on a problem with sparse normal equations
-    (the terms path) the same solver on them (`fitting._normal_lm`)."""
-    if (isinstance(solver, str) and solver.lower() in ("lm", "gn", "dogleg")
-            and _normal_equations(problem.structure, problem.data) is not None):
+    """`opt`, or for the names "lm", "gn", "dogleg" the same optimistix descent and search
+    on normal equations with the parameters' bounds (`fitting._normal_lm`): sparse ones on
+    the terms path, dense ones elsewhere."""
+    if isinstance(solver, str) and solver.lower() in ("lm", "gn", "dogleg"):
         return on_normal_equations(solver.lower(), rtol, atol)
     return opt
+
+
+def is_compressed(opt, problem: Problem) -> bool:
+    """Whether `opt` runs on the compressed Jacobian's normal equations."""
+    return (isinstance(opt, NormalLevenbergMarquardt)
+            and _normal_equations(problem.structure, problem.data) is not None)
 
 
 def solve_core(st: Structure, cfg: Config, solver, data: dict, z0):
     """Solver loop, final residual, the Jacobian's R factor and the chart Jacobian G."""
     dead = dead_rss(data, z0.dtype)        # constant: the rows the terms path leaves out
-    ne = (_normal_equations(st, data) if isinstance(solver, NormalLevenbergMarquardt)
-          else None)
+    normal = isinstance(solver, NormalLevenbergMarquardt)
+    ne = _normal_equations(st, data) if normal else None
+    bounds = F.internal_bounds(st.params, z0.dtype) if normal else None
     y, n, res, hist, phist = solve_loop(
         solver, lambda z, d: residual_of_z(st, d, z), z0, data,
         least_squares=cfg.least_squares, max_steps=data["max_steps"], history=cfg.history,
         to_params=lambda z: _flat(F.to_scene(st.params, data["consts"], z)), progress=cfg.progress,
-        loss_offset=0.5 * dead, normal_equations=ne)
+        loss_offset=0.5 * dead, normal_equations=ne, bounds=bounds)
     x = F.to_scene(st.params, data["consts"], y)
     out = dict(z=y, x=_flat(x), steps=n, code=res._value, history=hist, param_history=phist)
     if cfg.uncertainty or not _history_ends_at_y(solver):
@@ -648,6 +687,16 @@ def _block(tree):
     return jax.tree_util.tree_map(lambda a: np.asarray(a), jax.block_until_ready(tree))
 
 
+def _weight_scale(problem: Problem) -> float:
+    """The RMS of the non-zero residual weights (1 without weights): the factor from the
+    noise of a target's value to the noise of its weighted residual, so that scaling every
+    weight by c changes no verdict (before, weights 0.01 made ambient undetermined)."""
+    ws = problem.data["weights"]
+    w = np.concatenate([np.asarray(a, np.float64).reshape(-1) for a in ws])
+    w = w[w > 0]
+    return float(np.sqrt(np.mean(w * w))) if w.size else 1.0
+
+
 def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, noise,
                  compile_time: float, solve_time: float, warm_time: float, scene,
                  views, compressed: bool = False) -> FitResult:
@@ -662,6 +711,13 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
     steps = int(out["steps"])
     code = int(out["code"])
     rss = float(out["rss"])
+    softness = _effects_softness(st.effects)
+    if softness > 0:
+        # the fit saw the cutoff through a soft cone edge; the result is judged as GL renders
+        # it (before: RMS 0.0105 and "target_not_reached" for a scene whose GL render was
+        # the target's), after the cutoff is moved to the hard edge's best fit
+        xs = polish_cutoffs(st, problem.data, xs, softness)
+        rss = hard_rss(st, problem.data, xs)
     m = problem.m
     rms = float(np.sqrt(rss / m)) if m else float("nan")
     name, message = result_name(code), result_message(code)
@@ -672,7 +728,9 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
     warnings: list[str] = []
     if "R" in out:
         intervals = {}
-        if _effects_softness(st.effects) > 0:      # a free cutoff's soft cone edge
+        # the noise is per unweighted residual: the Jacobian is of the weighted ones
+        noise = None if noise is None else noise * _weight_scale(problem)
+        if softness > 0:      # a free cutoff's soft cone edge
             thr = noise_threshold(float(out["rss_live"]), int(out["m_live"]),
                                   int(np.asarray(out["R"]).shape[1]), noise)
             intervals = cutoff_intervals(st, problem.data, xs, thr)
@@ -724,7 +782,7 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
                      free=tuple(p.path for p in params), singular_values=sv,
                      prepare_time=problem.prepare_time, fast_path=st.fast,
                      terms_path=st.terms, compressed_jacobian=compressed,
-                     spot_softness=_effects_softness(st.effects))
+                     spot_softness=softness)
 
 
 def _solve(problem: Problem, solver, opt, rtol, atol, warm_start, max_steps, progress,
@@ -783,7 +841,8 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
       by less than a step of the dtype, which a highlight amplifies; tighter, it can end at
       max_steps, see `default_tolerances`). With JAX's x64 mode on the solver itself works in
       float64 whatever the scene's dtype (`solver_dtype`); the scene renders in its own.
-    - `masks`: per target (H, W), zero/False pixels ignored. `weights`: per target a number,
+    - `masks`: per target (H, W), zero/False pixels ignored, every other pixel used as it is
+      (a mask selects; it does not weight). `weights`: per target a number,
       (H, W) or (H, W, C), multiplying the residual (1/sigma per pixel; the loss gets w^2).
     - `views`: per target a `Scene` or a function `scene -> Scene` (see the module docs).
     - `progress`: `progress(step, loss, elapsed_seconds)`, called on the host after each step.
@@ -799,8 +858,7 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
 
     **Returns:** a `FitResult`. A NaN/inf start value raises ValueError.
     """
-    if not isinstance(max_steps, int) or max_steps < 1:
-        raise ValueError(f"max_steps = {max_steps!r} must be a positive integer")
+    max_steps = check_options(max_steps, rms_tol, noise)
     if warm_start not in (True, False, "linear", "grid"):
         raise ValueError(f"warm_start = {warm_start!r}; use True, 'linear' or False")
     rtol, atol = default_tolerances(scene, rtol, atol)
@@ -833,4 +891,4 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
     return build_result(problem, out, solver_name=solver_name, rms_tol=rms_tol, noise=noise,
                         compile_time=compile_time, solve_time=solve_time, warm_time=warm_time,
                         scene=scene, views=views,
-                        compressed=isinstance(opt, NormalLevenbergMarquardt))
+                        compressed=is_compressed(opt, problem))

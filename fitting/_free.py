@@ -25,7 +25,10 @@ re-rasterise every evaluation (the slow path).
 (triangle wave) onto the allowed interval: the identity inside it, a mirror at each bound.
 Inside the bounds the map is exactly linear, so the model stays as linear in `k_a, k_d, k_s`
 as GL's equation is, and a bound (a matte `k_s = 0`) is reached in finitely many steps, which
-a sigmoid or softplus never does. Per field:
+a sigmoid or softplus never does. The fold serves BFGS, Adam and solver instances; the named
+LM, GN and Dogleg keep their iterates in the box where it is the identity
+(`internal_bounds`, projected steps in `fitting._normal_lm`): the fold alone reflected every
+step across a bound that the optimum sits on, and LM stalled there. Per field:
 
 | field | range | GL call |
 |---|---|---|
@@ -342,6 +345,9 @@ def parse_free(scene, free: Sequence[str] | str | None) -> tuple[FreeParam, ...]
         raise ValueError("no free parameters: name at least one path, e.g. 'material.diffuse'")
     merged: dict[tuple, dict] = {}
     for path in free:
+        if not isinstance(path, str):
+            raise ValueError(f"free paths must be strings like 'material.diffuse'; got "
+                             f"{path!r}")
         keys, rest = _split(path, scene)
         value = np.asarray(get_value(scene, keys))
         kind, lo, hi, scale, shading, default, style = _field_rule(keys, value)
@@ -470,6 +476,29 @@ def to_internal(params: Sequence[FreeParam], x0: Sequence[np.ndarray], dtype):
         consts.append(dict(scale=jnp.asarray(p.scale, dtype)))
     z0 = jnp.asarray(np.concatenate(zs) if zs else np.zeros(0), dtype)
     return z0, tuple(consts)
+
+
+def internal_bounds(params: Sequence[FreeParam], dtype) -> tuple[np.ndarray, np.ndarray]:
+    """Per internal coordinate the box in which `fold` is the identity: `[lo / s, hi / s]`
+    for bounded fields (narrowed by a rounding step where `s * bound` would leave the range
+    in `dtype`), unbounded for the others and for directions. The projected
+    Levenberg-Marquardt of `fitting._normal_lm` keeps its iterates in this box."""
+    dtype = np.dtype(dtype)
+    lo, hi = [], []
+    for p in params:
+        if p.kind in ("interval", "lower"):
+            s = dtype.type(p.scale)
+            a, b = dtype.type(p.lo / p.scale), dtype.type(p.hi / p.scale)
+            while a * s < p.lo:
+                a = np.nextafter(a, dtype.type(np.inf))
+            while np.isfinite(b) and b * s > p.hi:
+                b = np.nextafter(b, dtype.type(-np.inf))
+            lo += [a] * p.n_local
+            hi += [b] * p.n_local
+        else:
+            lo += [-np.inf] * p.n_local
+            hi += [np.inf] * p.n_local
+    return np.asarray(lo, dtype), np.asarray(hi, dtype)
 
 
 def _split_z(params, z):

@@ -26,6 +26,17 @@ The normal equations come from `options["normal_equations"]`: a function
 `(y, args) -> (residual, J^T residual, J^T J, residual^T residual, aux)`. Without it they are
 formed densely from `jax.jacfwd` of `fn` (the generic case, and the reference the tests
 compare with).
+
+**Bounds** (`options["bounds"] = (lower, upper)`, per coordinate of `y`, +-inf for none): a
+projected Levenberg-Marquardt. Each new point is clipped into the box, and a coordinate on a
+bound whose gradient points out of the box is held for the step (its row and column of the
+damped system become the identity's, its gradient 0: an active set). The trust region
+judges the step actually taken (optimistix's predicted reduction of `y_eval - y`). Without
+this, a fit whose optimum lies on a bound (a colour component at 1) stalled there: the
+reflection chart of `fitting._free` folds every step across the bound back, the trust region
+shrank on each rejected step until the Cauchy test called the tiny steps convergence (a
+plastic with `k_d` red 1: "converged" at shininess 55 against the true 20). Inside the box
+the iterates are optimistix's.
 """
 
 from __future__ import annotations
@@ -67,6 +78,19 @@ def _small(rtol, atol, norm):
     return small
 
 
+def _hold_active(info: _Info, y, bounds) -> _Info:
+    """`info` with the coordinates on a bound of `bounds` whose descent direction leaves the
+    box held: gradient 0, their rows and columns of `J^T J` those of the identity."""
+    lo, hi = bounds
+    g = info.grad
+    active = ((y <= lo) & (g > 0)) | ((y >= hi) & (g < 0))
+    free = ~active
+    H = info.hessian.as_matrix()
+    H = jnp.where(free[:, None] & free[None, :], H, 0.0) + jnp.diag(active.astype(H.dtype))
+    return _Info(info.f, jnp.where(active, 0.0, g),
+                 lx.MatrixLinearOperator(H, lx.positive_semidefinite_tag))
+
+
 class _State(eqx.Module):
     first_step: Bool[Array, ""]
     y_eval: Array
@@ -99,7 +123,9 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
     def init(self, fn, y, args, options, f_struct, aux_struct, tags) -> _State:
         info_struct, _, _ = eqx.filter_eval_shape(self._normal, fn, y, args, options)
         info = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), info_struct)
-        return _State(first_step=jnp.array(True), y_eval=y,
+        bounds = options.get("bounds")
+        y_eval = y if bounds is None else jnp.clip(y, bounds[0], bounds[1])
+        return _State(first_step=jnp.array(True), y_eval=y_eval,
                       search_state=self.search.init(y, info_struct), f_info=info,
                       aux=jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype),
                                                  aux_struct),
@@ -134,8 +160,12 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
         terminate = self._terminate(fn, args, accept, state.first_step, y, state.y_eval,
                                     2.0 * info_eval.f, r_eval.size)
 
+        bounds = options.get("bounds")
+
         def accepted(descent_state):
-            descent_state = self.descent.query(state.y_eval, info_eval, descent_state)
+            held = (info_eval if bounds is None
+                    else _hold_active(info_eval, state.y_eval, bounds))
+            descent_state = self.descent.query(state.y_eval, held, descent_state)
             return state.y_eval, info_eval, aux_eval, descent_state
 
         def rejected(descent_state):
@@ -154,7 +184,10 @@ class NormalLevenbergMarquardt(optx.AbstractLeastSquaresSolver):
                                     search_result)
         prev_aux = jax.tree_util.tree_map(lambda a, b: jnp.where(state.first_step, a, b), aux,
                                           state.aux)
-        new = _State(first_step=jnp.array(False), y_eval=y + y_descent,
+        y_eval = y + y_descent
+        if bounds is not None:
+            y_eval = jnp.clip(y_eval, bounds[0], bounds[1])
+        new = _State(first_step=jnp.array(False), y_eval=y_eval,
                      search_state=search_state, f_info=info, aux=aux,
                      descent_state=descent_state, terminate=terminate, result=result)
         return y, new, prev_aux

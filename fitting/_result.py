@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from ._free import _ALIASES
+
 __all__ = ["FitResult", "ParameterRow"]
 
 
@@ -132,12 +134,17 @@ class FitResult:
         return self._by_path("stderr")
 
     def value(self, path: str) -> np.ndarray:
-        """Fitted components of one path; `material.X` is accepted for objects[0]'s."""
+        """Fitted components of one path, with `fit`'s shorthands: `material.X` and
+        `back_material.X` for objects[0]'s, `light.X` for lights[0]'s, `k_d` and the other
+        aliases."""
         v = self.values
         if path in v:
             return v[path]
-        alt = path.replace("material.", "objects[0].material.", 1) if path.startswith(
-            ("material.", "back_material.")) else path.replace("light.", "lights[0].", 1)
+        alt = _ALIASES.get(path, path)
+        if alt.startswith(("material.", "back_material.")):
+            alt = "objects[0]." + alt
+        elif alt.startswith("light."):
+            alt = "lights[0]." + alt[len("light."):]
         if alt in v:
             return v[alt]
         raise KeyError(f"{path!r} is not a fitted path; fitted: {', '.join(v)}")

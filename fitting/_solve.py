@@ -102,8 +102,9 @@ class ProgressHook:
         cls.current = None
 
 
-def _emit(step, loss):
-    ProgressHook.emit(step, loss)
+def _emit_if(running, step, loss):
+    if bool(running):
+        ProgressHook.emit(step, loss)
 
 
 def _allfinite(y):
@@ -119,7 +120,7 @@ def history_size(max_steps: int) -> int:
 
 def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
                history: int, to_params: Callable, progress: bool, loss_offset=0.0,
-               normal_equations: Callable | None = None):
+               normal_equations: Callable | None = None, bounds=None):
     """Run `solver` from `y0` on `residual_fn(y, args) -> residual vector` (inside a jit).
 
     Least-squares solvers see the residual vector, minimisers `0.5 * sum(r^2)`.
@@ -130,7 +131,8 @@ def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
     computes). Unused entries are NaN. `loss_offset` (constant residual rows left
     out of `residual_fn`, as 0.5 * their sum of squares) is added to the history and to what
     the progress hook sees, not to what the solver sees. `normal_equations(y, args) -> (r,
-    J^T r, J^T J, r^T r)` is handed to solvers that take it (`NormalLevenbergMarquardt`).
+    J^T r, J^T J, r^T r)` is handed to solvers that take it (`NormalLevenbergMarquardt`), and
+    so are `bounds` (`(lower, upper)` arrays for `y`: its projected steps).
     """
     if least_squares:
         def fn(y, a):
@@ -151,6 +153,8 @@ def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
             r, g, H, rr = normal_equations(y, a)
             return r, g, H, rr, 0.5 * rr
         options["normal_equations"] = ne
+    if bounds is not None:
+        options["bounds"] = tuple(jnp.asarray(b, y0.dtype) for b in bounds)
     tags = frozenset()
     state = solver.init(fn, y0, args, options, f_struct, aux_struct, tags)
     terminate, result = solver.terminate(fn, y0, args, options, state, tags)
@@ -181,7 +185,10 @@ def solve_loop(solver, residual_fn, y0, args, *, least_squares: bool, max_steps,
         phist = phist.at[n].set(to_params(y if loss_at_input else new_y))
         new_y = jtu.tree_map(lambda a, b: jnp.where(finite, a, b), new_y, y)
         if progress:
-            jax.debug.callback(_emit, n + 1, loss + loss_offset)
+            # (under fit_batch's vmap the loop runs until the last item stops, and the body
+            # runs for every item: one that has stopped reports nothing more)
+            running = cond((y, n, dyn, carry[3], carry[4], hist, phist))
+            jax.debug.callback(_emit_if, running, n + 1, loss + loss_offset)
         return new_y, n + 1, new_dyn, term, res, hist, phist
 
     carry = (y0, jnp.array(0), dyn_state, terminate, result, hist, phist)

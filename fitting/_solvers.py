@@ -9,12 +9,16 @@
 | "adam" | `optimistix.OptaxMinimiser(optax.adam(learning_rate))` | the loss |
 
 LM, GN and Dogleg solve their linear steps through the normal equations (`normal_solver`).
-On `fit`'s terms path (only materials free) the names "lm", "gn", "dogleg" run the same
-optimistix descent and search on normal equations assembled from a compressed Jacobian
-(`on_normal_equations`, `fitting._normal_lm`): the same iterates, steps ~10x cheaper than
-with the materialised Jacobian (~25 -> 1.5-2.5 ms on torus-256; 0.52 ms on a quieter machine).
+In `fit` the names "lm", "gn", "dogleg" run the same optimistix descent and search on normal
+equations with the parameters' bounds (`on_normal_equations`, `fitting._normal_lm`:
+projected steps, so an optimum on a bound is reached instead of stalling at it). On the
+terms path (only materials free) these come from a compressed Jacobian: steps ~10x cheaper
+than with the materialised Jacobian (~25 -> 1.5-2.5 ms on torus-256; 0.52 ms on a quieter
+machine); elsewhere from the materialised one. Inside the bounds the iterates are
+optimistix's (tested).
 
-Any `optimistix.AbstractLeastSquaresSolver` or `AbstractMinimiser` instance is accepted too.
+Any `optimistix.AbstractLeastSquaresSolver` or `AbstractMinimiser` instance is accepted too;
+it runs on the reflection chart of `fitting._free` alone (no projected steps).
 Solvers are cached per (name, rtol, atol, learning_rate) so repeated fits reuse one compiled
 program (an optax transformation is a pair of closures, compared by identity).
 """
@@ -22,6 +26,8 @@ program (an optax transformation is a pair of closures, compared by identity).
 from __future__ import annotations
 
 import functools
+import math
+import numbers
 
 import lineax as lx
 import optax
@@ -80,7 +86,8 @@ def make_solver(solver, rtol: float, atol: float, learning_rate: float = 1e-2):
         raise ValueError(f"unknown solver {solver!r}; use one of " + ", ".join(SOLVERS)
                          + " or an optimistix least-squares solver or minimiser")
     for n, v in (("rtol", rtol), ("atol", atol), ("learning_rate", learning_rate)):
-        if not (isinstance(v, int | float) and v >= 0 and v == v and v != float("inf")):
+        if not (isinstance(v, numbers.Real) and not isinstance(v, bool) and v >= 0
+                and math.isfinite(v)):
             raise ValueError(f"{n} = {v!r} must be a finite number >= 0")
     if not learning_rate > 0:   # Adam with a zero rate never moves, and "converges" at once
         raise ValueError(f"learning_rate = {learning_rate!r} must be > 0")
@@ -107,13 +114,15 @@ _SHORT = {
 
 _MESSAGES = {
     "converged": "converged: the step and the change of the residual fell below rtol/atol",
-    "max_steps": "stopped at max_steps without meeting rtol/atol; the result is the best "
-                 "point so far (raise max_steps, loosen rtol/atol or start closer)",
+    "max_steps": "stopped at max_steps without meeting rtol/atol; the result is the "
+                 "solver's last point (the best accepted one for LM and Dogleg; raise "
+                 "max_steps, loosen rtol/atol or start closer)",
     "diverged": "the solver diverged; start closer or use 'lm'",
     "nonfinite": "non-finite values (NaN or inf) appeared during the solve; the last finite "
                  "point is reported",
-    "target_not_reached": "the solver converged, but the RMS residual exceeds rms_tol: the "
-                          "model cannot reproduce the target with these free parameters",
+    "target_not_reached": "the solver converged, but the RMS residual exceeds rms_tol: a "
+                          "local minimum, or targets these free parameters cannot reproduce "
+                          "(start elsewhere or free more parameters)",
 }
 
 

@@ -4,6 +4,7 @@ The solver tests use the analytic `points_backend` (GL's equation on sphere poin
 rasteriser) so each compiled program is small; the image tests are in test_fit_*.py.
 """
 
+import dataclasses
 import warnings
 
 import equinox as eqx
@@ -143,6 +144,28 @@ def test_bad_targets_and_options():
     with pytest.raises(ValueError, match="learning_rate = 0.0 must be > 0"):
         fitting.fit(s, np.zeros((32, 32, 3)), solver="adam", learning_rate=0.0,
                     backend=points_backend())
+    # slips that were a deep AttributeError, or accepted silently
+    z = np.zeros((32, 32, 3))
+    for kw, msg in ((dict(free=[None]), "free paths must be strings"),
+                    (dict(noise=-1.0), "noise = -1.0 must be a finite number >= 0"),
+                    (dict(rms_tol=-1), "rms_tol = -1 must be"),
+                    (dict(max_steps=True), "max_steps = True must be a positive integer")):
+        with pytest.raises(ValueError, match=msg):
+            fitting.fit(s, z, backend=points_backend(), **kw)
+    with pytest.raises(ValueError, match="fit_batch: item 1: target 0 is 16x16"):
+        fitting.fit_batch(s, [z, np.zeros((16, 16, 3))], backend=points_backend())
+    with pytest.raises(ValueError, match="devices is empty"):
+        fitting.fit_batch(s, [z, z], devices=[], backend=points_backend())
+    with pytest.warns(UserWarning, match="values up to 255"):
+        fitting.fit(s, np.full((32, 32, 3), 255.0), max_steps=1, uncertainty=False,
+                    backend=points_backend())
+
+
+def test_numpy_scalars_and_a_stack_of_one_are_taken(points_target):
+    m = np.ones((1, 32, 32), bool)
+    r = fitting.fit(sphere_scene(WRONG), points_target[None], masks=m, max_steps=np.int64(3),
+                    rtol=np.float32(1e-6), uncertainty=False, backend=points_backend())
+    assert r.steps <= 3
 
 
 # --- uncertainty maths -------------------------------------------------------------------------
@@ -252,6 +275,56 @@ def test_masks_and_weights(points_target):
     w = np.where(mask, 1.0, 0.0)
     r2 = fitting.fit(sphere_scene(WRONG), bad, weights=w, backend=points_backend())
     np.testing.assert_allclose(r2.param_history[-1], r.param_history[-1], rtol=1e-6)
+
+
+def test_a_mask_selects_whatever_its_scale(points_target):
+    """A 0/255 mask (as a PNG holds it) selects the same pixels as a boolean one; it scaled
+    the residuals by 255 before (RMS 0.5, target_not_reached). NaN or negative masks are
+    refused."""
+    bad = points_target.copy()
+    bad[:, :16, :3] = 0.9
+    mask = np.ones((32, 32), bool)
+    mask[:, :16] = False
+    r = fitting.fit(sphere_scene(WRONG), bad, masks=mask, backend=points_backend())
+    r8 = fitting.fit(sphere_scene(WRONG), bad, masks=mask.astype(np.uint8) * 255,
+                     backend=points_backend())
+    assert r8.success and r8.rms == pytest.approx(r.rms, rel=1e-6, abs=1e-12)
+    np.testing.assert_allclose(r8.param_history[-1], r.param_history[-1], rtol=1e-6)
+    for m in (np.where(mask, 1.0, np.nan), np.where(mask, 1.0, -1.0)):
+        with pytest.raises(ValueError, match="masks\\[0\\] must be boolean or finite"):
+            fitting.fit(sphere_scene(WRONG), bad, masks=m, backend=points_backend())
+
+
+def test_scaling_every_weight_changes_no_verdict(points_target):
+    """The 8-bit noise floor is per target value; the Jacobian is of the weighted residual.
+    Before, weights 0.01 made material.ambient undetermined and 0.001 every parameter."""
+    t = np.round(points_target * 255) / 255
+    base = fitting.fit(sphere_scene(WRONG), t, rms_tol=None, backend=points_backend())
+    for w in (0.01, 0.001, 100.0):
+        r = fitting.fit(sphere_scene(WRONG), t, weights=w, rms_tol=None,
+                        backend=points_backend())
+        assert r.undetermined == base.undetermined == []
+        for k, v in base.stderrs.items():
+            np.testing.assert_allclose(r.stderrs[k], v, rtol=1e-6, err_msg=k)
+
+
+def test_value_takes_fits_shorthands(points_target):
+    r = fitting.fit(sphere_scene(WRONG), points_target, free=["k_d", "light.diffuse"],
+                    warm_start=False, max_steps=2, uncertainty=False, rms_tol=None,
+                    backend=points_backend())
+    kd = r.values["objects[0].material.diffuse"]
+    for path in ("k_d", "material.diffuse", "objects[0].material.diffuse"):
+        np.testing.assert_array_equal(r.value(path), kd)
+    np.testing.assert_array_equal(r.value("light.diffuse"), r.values["lights[0].diffuse"])
+    with pytest.raises(KeyError, match="not a fitted path"):
+        r.value("material.specular")
+    s = sphere_scene(WRONG)
+    s = eqx.tree_at(lambda s: s.objects, s, [dataclasses.replace(s.objects[0],
+                                                                 back_material=PLASTIC)])
+    r = fitting.fit(s, points_target, free=["back_material.diffuse"], warm_start=False,
+                    max_steps=1, uncertainty=False, rms_tol=None, backend=points_backend())
+    np.testing.assert_array_equal(r.value("back_material.diffuse"),
+                                  r.values["objects[0].back_material.diffuse"])
 
 
 def test_nothing_left_to_compare_is_refused(points_target):

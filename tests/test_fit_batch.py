@@ -37,6 +37,13 @@ def test_batch_of_materials_from_images():
     again = fitting.fit_batch(sphere_scene(WRONG), tgts[::-1], warm_start=False)
     assert dl.trace_count("fit_batch") == n and again.compile_time == 0.0
     assert np.max(material_rel_error(again[0], MATERIALS[2])) < 1e-3
+    # progress: each item's steps once (an item that had stopped was reported again on
+    # every step of the others)
+    calls = []
+    res = fitting.fit_batch(sphere_scene(WRONG), tgts, warm_start=False,
+                            progress=lambda s, loss, t: calls.append(int(s)))
+    assert len(calls) == sum(r.steps for r in res)
+    assert sorted(calls) == sorted(k for r in res for k in range(1, r.steps + 1))
 
 
 @pytest.mark.slow

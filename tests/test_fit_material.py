@@ -87,7 +87,7 @@ def test_unreachable_target_is_a_clear_non_success():
     tgt[..., 1] = 1.0
     r = fitting.fit(sphere_scene(WRONG), tgt, warm_start=False)
     assert not r.success and r.result == "target_not_reached"
-    assert "cannot reproduce the target" in r.message and "rms_tol" in r.message
+    assert "cannot reproduce" in r.message and "rms_tol" in r.message
     assert np.isfinite(r.rms) and r.rms > 0.1
     assert all(np.isfinite(p.value) for p in r.parameters)
     assert "result: target_not_reached" in r.summary()

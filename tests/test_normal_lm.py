@@ -167,12 +167,18 @@ def test_two_sided_back_material_pattern():
                                atol=1e-11 * float(np.max(np.abs(J.T @ J))))
 
 
+# a start from which no step leaves the bounds (GN's first full step takes the shininess
+# below 0 from here: optimistix folds it back, the projected steps clip it to 0)
+NEAR = dl.Material(ambient=(0.3, 0.2, 0.2, 1), diffuse=(0.5, 0.35, 0.3, 1),
+                   specular=(0.4, 0.4, 0.4, 1), shininess=35.0)
+
+
 @pytest.mark.parametrize("name", ["lm", "gn", "dogleg"])
 def test_fit_uses_it_and_takes_optimistix_steps(name):
     truth = sphere_scene(PLASTIC, n=24)
     target = np.array(dl.render(truth))
     target[..., :3] += np.random.default_rng(1).normal(0.0, 0.01, target[..., :3].shape)
-    start = with_material(truth, WRONG)
+    start = with_material(truth, NEAR)
     kw = dict(warm_start=False, rms_tol=None)
     a = fitting.fit(start, target, solver=name, **kw)
     cls = {"lm": optx.LevenbergMarquardt, "gn": optx.GaussNewton, "dogleg": optx.Dogleg}[name]
@@ -181,10 +187,14 @@ def test_fit_uses_it_and_takes_optimistix_steps(name):
     assert a.compressed_jacobian and not b.compressed_jacobian and a.terms_path
     assert a.result == b.result == "converged"
     # the same iterates until the loss is flat, where rounding decides when rtol/atol stop
+    # (inside the bounds; GN's first step leaves them, see NEAR)
     n = min(a.steps, b.steps, 8)
     assert n >= 6
-    np.testing.assert_allclose(a.param_history[:n], b.param_history[:n], rtol=1e-6,
-                               atol=1e-9)
+    if name != "gn":
+        np.testing.assert_allclose(a.param_history[:n], b.param_history[:n], rtol=1e-6,
+                                   atol=1e-9)
+    else:
+        assert b.param_history[1, -1] > 0 and a.param_history[1, -1] == 0.0
     for k, v in a.values.items():
         np.testing.assert_allclose(v, b.values[k], rtol=1e-8, atol=1e-10, err_msg=k)
     sa = np.array([p.stderr for p in a.parameters])
@@ -208,3 +218,27 @@ def test_a_float32_iterate_stays_float32_with_x64_on():
     y, n, res, _, _ = _run(NormalLevenbergMarquardt(rtol=1e-5, atol=1e-5), y0, (t, obs))
     assert y.dtype == jnp.float32 and int(res._value) == int(optx.RESULTS.successful._value)
     np.testing.assert_allclose(np.sort(np.asarray(y)), [0.2, 0.5, 1.3, 2.0], rtol=1e-3)
+
+
+@pytest.mark.parametrize("dense", [False, True])
+def test_an_optimum_on_a_bound_is_reached(dense):
+    """The red diffuse component of the truth is 1, its bound. Before the projected steps LM
+    stalled there and reported "converged" at loss 0.29, shininess 55 (truth 20): the fold
+    reflected each step that crossed the bound, the trust region shrank until the steps were
+    tiny. optimistix's own LM (given as an instance) still does. On the dense path (a light
+    free too) the folded steps converged, in 22 steps; the projected ones take 10."""
+    mat = dl.Material(ambient=(0.15, 0.05, 0.05, 1), diffuse=(1.0, 0.2, 0.15, 1),
+                      specular=(0.3, 0.3, 0.3, 1), shininess=20.0)
+    truth = sphere_scene(mat, n=32)
+    target = np.asarray(dl.render(truth))
+    free = None
+    if dense:        # a light makes the Jacobian dense: the same projected steps on it
+        free = list(fitting.DEFAULT_FREE) + ["lights[0].position"]
+    r = fitting.fit(with_material(truth, WRONG), target, free=free, warm_start=False,
+                    max_steps=100)
+    assert r.compressed_jacobian != dense
+    assert r.result == "converged", r.message
+    assert r.rms < 1e-7 and r.steps <= 15
+    assert r.values["objects[0].material.diffuse"][0] == pytest.approx(1.0, abs=1e-9)
+    assert r.values["objects[0].material.shininess"][0] == pytest.approx(20.0, rel=1e-6)
+    assert any("bound" in w for w in r.warnings)
