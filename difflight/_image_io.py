@@ -17,14 +17,32 @@ import imageio.v3 as iio
 import numpy as np
 
 from ._atomic import atomic_write_bytes
-from ._png16 import decode_png16, encode_png16, png_header
+from ._png16 import decode_png16, encode_png16, has_chunk, png_header
 
-__all__ = ["save_image", "load_image", "srgb_to_linear", "linear_to_srgb", "quantize"]
+__all__ = ["save_image", "load_image", "srgb_to_linear", "linear_to_srgb", "quantize",
+           "exr_writable"]
 
-_EXR_FIX = ("no imageio backend that handles EXR is installed; install one with "
-            "`pip install 'opencv-python-headless<5'` (OpenCV 5's wheels have no EXR codec) and "
-            "set OPENCV_IO_ENABLE_OPENEXR=1, or use a 16-bit PNG (bits=16)")
+_EXR_FIX = ("no imageio backend here reads or writes EXR: OpenCV's EXR codec needs "
+            "OPENCV_IO_ENABLE_OPENEXR=1 in the environment before it starts (and `pip install "
+            "'opencv-python-headless<5'` if OpenCV is missing: OpenCV 5's wheels have no EXR "
+            "codec); or use a 16-bit PNG (bits=16)")
 _IMREAD_UNCHANGED = -1   # cv2.IMREAD_UNCHANGED: keep float samples and alpha
+
+
+def _encode_exr(a: np.ndarray) -> bytes:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")       # imageio warns before it fails
+        return iio.imwrite("<bytes>", np.asarray(a, np.float32), extension=".exr")
+
+
+def exr_writable() -> bool:
+    """Whether `save_image` can write `.exr` files here (a 1 x 1 image written to memory), so
+    a command can refuse an EXR output before it runs rather than after."""
+    try:
+        _encode_exr(np.zeros((1, 1, 4)))
+        return True
+    except Exception:
+        return False
 
 
 def _read_exr(data: bytes) -> np.ndarray:
@@ -94,9 +112,7 @@ def save_image(path: str | os.PathLike, rgba, bits: int = 8) -> None:
     ext = os.path.splitext(path)[1].lower()
     if ext == ".exr":
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")       # imageio warns before it fails
-                data = iio.imwrite("<bytes>", a.astype(np.float32), extension=".exr")
+            data = _encode_exr(a)
         except Exception as err:  # imageio raises OSError/ValueError/ImportError by backend
             raise ValueError(f"cannot write {path}: {_EXR_FIX} ({type(err).__name__})") from None
     elif bits == 16:
@@ -145,15 +161,20 @@ def load_image(path: str | os.PathLike, srgb: bool = False) -> np.ndarray:
         data = f.read()
     hdr = png_header(data)
     try:
-        if hdr is not None and hdr["bit_depth"] == 16 and not hdr["interlace"]:
+        if hdr is not None and hdr["bit_depth"] == 16:
+            # (Pillow reads 16-bit PNGs as 8-bit; interlaced ones too)
             a = decode_png16(data)
         else:
             with warnings.catch_warnings():
                 # imageio tries every plugin on unknown data, and some warn while doing so.
                 warnings.simplefilter("ignore")
                 ext = os.path.splitext(path)[1].lower()
+                # a PNG's tRNS chunk (a palette's or one grey/RGB value's transparency) is
+                # its alpha, which imageio leaves out unless asked for RGBA
+                kw = (dict(mode="RGBA") if hdr is not None and has_chunk(data, b"tRNS")
+                      else {})
                 a = (_read_exr(data) if ext == ".exr" else
-                     np.asarray(iio.imread(data, extension=ext or None)))
+                     np.asarray(iio.imread(data, extension=ext or None, **kw)))
     except Exception as err:  # imageio/Pillow raise many exception types for bad data
         raise ValueError(f"{path} is not a readable image ({type(err).__name__}: {err})") from None
     if a.ndim == 4:

@@ -1,8 +1,9 @@
 """A small 16-bit PNG codec (numpy + zlib), for what imageio's Pillow backend cannot do.
 
 Pillow writes no 16-bit RGB / RGBA PNG and reads them as 8-bit, so 16-bit PNGs (bit depth 16,
-colour types grey 0, RGB 2, grey+alpha 4, RGBA 6, not interlaced) are encoded and decoded here,
-following the PNG specification (ISO/IEC 15948): big-endian samples, one filter byte per row.
+colour types grey 0, RGB 2, grey+alpha 4, RGBA 6; decoded also Adam7-interlaced) are encoded
+and decoded here, following the PNG specification (ISO/IEC 15948): big-endian samples, one
+filter byte per row.
 """
 
 from __future__ import annotations
@@ -12,11 +13,13 @@ import zlib
 
 import numpy as np
 
-__all__ = ["PNG_SIGNATURE", "png_header", "encode_png16", "decode_png16"]
+__all__ = ["PNG_SIGNATURE", "png_header", "has_chunk", "encode_png16", "decode_png16"]
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _CHANNELS = {0: 1, 2: 3, 4: 2, 6: 4}                   # colour type -> samples per pixel
 _COLOUR_TYPE = {v: k for k, v in _CHANNELS.items()}
+_ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2),
+          (0, 1, 1, 2))                        # (x0, y0, dx, dy) of the seven passes
 
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
@@ -43,6 +46,11 @@ def _chunks(data: bytes):
         kind = data[pos + 4:pos + 8]
         yield kind, data[pos + 8:pos + 8 + length]
         pos += 12 + length
+
+
+def has_chunk(data: bytes, kind: bytes) -> bool:
+    """Whether PNG bytes hold a chunk of this kind (e.g. b"tRNS", transparency)."""
+    return any(k == kind for k, _ in _chunks(data))
 
 
 def png_header(data: bytes) -> dict | None:
@@ -89,17 +97,14 @@ def _unfilter(raw: np.ndarray, h: int, stride: int, bpp: int) -> np.ndarray:
 
 
 def decode_png16(data: bytes) -> np.ndarray:
-    """Samples (H, W, C) of a non-interlaced 8- or 16-bit grey / grey+alpha / RGB / RGBA PNG:
-    uint16 for 16 bits, uint8 for 8 (raises ValueError otherwise)."""
+    """Samples (H, W, C) of an 8- or 16-bit grey / grey+alpha / RGB / RGBA PNG, interlaced
+    (Adam7) or not: uint16 for 16 bits, uint8 for 8 (raises ValueError otherwise)."""
     hdr = png_header(data)
     if hdr is None:
         raise ValueError("not a PNG file")
     depth = hdr["bit_depth"]
     if depth not in (8, 16) or hdr["colour_type"] not in _CHANNELS:
         raise ValueError(f"decode_png16 reads 8- and 16-bit grey/RGB/RGBA PNGs, got {hdr}")
-    if hdr["interlace"]:
-        raise ValueError("interlaced (Adam7) 16-bit PNGs are not supported; save it again "
-                         "without interlacing")
     idat = b"".join(d for k, d in _chunks(data) if k == b"IDAT")
     h, w, c = hdr["height"], hdr["width"], _CHANNELS[hdr["colour_type"]]
     try:
@@ -107,10 +112,25 @@ def decode_png16(data: bytes) -> np.ndarray:
     except zlib.error as err:
         raise ValueError(f"corrupt PNG: {err}") from None
     size = depth // 8
-    stride = w * c * size
-    if raw.size != h * (stride + 1):
+    # Adam7 interlacing: seven reduced images (each filtered on its own) on the grids below;
+    # without it one image on the grid (0, 0, 1, 1)
+    passes = _ADAM7 if hdr["interlace"] else ((0, 0, 1, 1),)
+    out = np.zeros((h, w, c * size), np.uint8)
+    pos = 0
+    for x0, y0, dx, dy in passes:
+        pw, ph = -(-(w - x0) // dx), -(-(h - y0) // dy)
+        if pw <= 0 or ph <= 0:
+            continue                               # an empty pass has no bytes at all
+        stride = pw * c * size
+        n = ph * (stride + 1)
+        if raw.size < pos + n:
+            raise ValueError(f"corrupt PNG: {raw.size} bytes of pixel data for {w}x{h}x{c} "
+                             "samples")
+        px = _unfilter(raw[pos:pos + n].reshape(ph, stride + 1), ph, stride, c * size)
+        out[y0::dy, x0::dx] = px.reshape(ph, pw, c * size)
+        pos += n
+    if pos != raw.size:
         raise ValueError(f"corrupt PNG: {raw.size} bytes of pixel data for {w}x{h}x{c} samples")
-    px = _unfilter(raw.reshape(h, stride + 1), h, stride, c * size)
     if depth == 8:
-        return px.reshape(h, w, c)
-    return px.view(">u2").reshape(h, w, c).astype(np.uint16)
+        return out.reshape(h, w, c)
+    return out.reshape(h, w * c * 2).view(">u2").reshape(h, w, c).astype(np.uint16)

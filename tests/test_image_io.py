@@ -105,8 +105,27 @@ def test_load_16bit_grey_written_by_pillow(tmp_path):
     np.testing.assert_array_equal(back[..., 1], q / 65535.0)
 
 
-def _png_with_filters(q: np.ndarray) -> bytes:
-    """A 16-bit RGBA PNG whose rows use filter types 0, 1, 2, 3, 4 in turn (PNG spec, 9.2)."""
+_ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2),
+          (0, 1, 1, 2))
+
+
+def _png_with_filters(q: np.ndarray, interlace: bool = False) -> bytes:
+    """A 16-bit RGBA PNG whose rows use filter types 0, 1, 2, 3, 4 in turn (PNG spec, 9.2);
+    `interlace`: Adam7, each pass's reduced image filtered on its own (spec, 8.2)."""
+    h, w, c = q.shape
+    subs = ([q[y0::dy, x0::dx] for x0, y0, dx, dy in _ADAM7] if interlace else [q])
+    data = b"".join(_filtered(s) for s in subs if s.size)
+
+    def chunk(kind, data):
+        crc = struct.pack(">I", zlib.crc32(kind + data))
+        return struct.pack(">I", len(data)) + kind + data + crc
+
+    ihdr = struct.pack(">IIBBBBB", w, h, 16, 6, 0, 0, int(interlace))
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr)
+            + chunk(b"IDAT", zlib.compress(data)) + chunk(b"IEND", b""))
+
+
+def _filtered(q: np.ndarray) -> bytes:
     h, w, c = q.shape
     rows = q.astype(">u2").reshape(h, w * c).view(np.uint8).astype(np.int64)
     bpp = 2 * c
@@ -130,13 +149,7 @@ def _png_with_filters(q: np.ndarray) -> bytes:
             pa, pb, pc = abs(p - left), abs(p - up), abs(p - upleft)
             pred = np.where((pa <= pb) & (pa <= pc), left, np.where(pb <= pc, up, upleft))
         out.append(bytes([ftype]) + ((cur - pred) % 256).astype(np.uint8).tobytes())
-
-    def chunk(kind, data):
-        crc = struct.pack(">I", zlib.crc32(kind + data))
-        return struct.pack(">I", len(data)) + kind + data + crc
-
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 16, 6, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(b"".join(out))) + chunk(b"IEND", b""))
+    return b"".join(out)
 
 
 def test_png16_decoder_handles_every_filter(tmp_path):
@@ -153,6 +166,26 @@ def test_png16_decoder_handles_every_filter(tmp_path):
     Image.fromarray(a).save(buf, "PNG")
     np.testing.assert_array_equal(decode_png16(buf.getvalue()), a)
     np.testing.assert_array_equal(decode_png16(encode_png16(q)), q)
+
+
+@pytest.mark.parametrize("size", [(10, 6), (1, 1), (3, 9), (17, 13)])
+def test_interlaced_16bit_png_is_read_at_16_bits(tmp_path, size):
+    """Adam7 16-bit PNGs went to Pillow, which read them as 8-bit ((q >> 8) / 255)."""
+    q = np.random.default_rng(9).integers(0, 65536, size + (4,)).astype(np.uint16)
+    (tmp_path / "i.png").write_bytes(_png_with_filters(q, interlace=True))
+    np.testing.assert_array_equal(dl.load_image(tmp_path / "i.png"), q / 65535.0)
+
+
+def test_palette_transparency_is_alpha(tmp_path):
+    """A palette PNG's tRNS chunk is its alpha (imageio read such files as opaque RGB, so a
+    target's transparent pixels were fitted)."""
+    idx = np.arange(12, dtype=np.uint8).reshape(3, 4) % 3
+    im = Image.fromarray(idx, "P")
+    im.putpalette([255, 0, 0, 0, 255, 0, 0, 0, 255] + [0] * (768 - 9))
+    im.save(tmp_path / "p.png", transparency=bytes([255, 0, 128]))
+    a = dl.load_image(tmp_path / "p.png")
+    np.testing.assert_array_equal(a[..., 3], np.choose(idx, [1.0, 0.0, 128 / 255]))
+    np.testing.assert_array_equal(a[..., :3][idx == 2], [[0.0, 0.0, 1.0]] * 4)
 
 
 @pytest.mark.parametrize("shape,mode", [((4, 5), "L"), ((4, 5, 2), "LA"), ((4, 5, 3), "RGB")])
