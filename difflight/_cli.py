@@ -57,6 +57,11 @@ def _render(args) -> int:
                         fix="give a .png or .exr file name")
     if args.bits == 16 and ext != ".png":
         raise UserError("--bits 16 needs a PNG", file=args.out, fix="give a .png file name")
+    if ext == ".exr":
+        from ._image_io import _EXR_FIX, exr_writable
+
+        if not exr_writable():           # before the render, not after it
+            raise UserError("cannot write EXR images", file=args.out, fix=_EXR_FIX)
     from ._scene_io import read_scene_file
 
     overrides: dict = {}
@@ -95,6 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     """The `difflight` console script."""
     # one render per process: compile time dominates (see _xla.py); the user's XLA_FLAGS win
     os.environ.setdefault("XLA_FLAGS", quick_compile_flags())
+    # OpenCV (imageio's EXR backend) prints its warnings to stderr: errors say it in one line
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     import jax
 
     # float64, as fit-material computes: a soft render's K candidates can differ between

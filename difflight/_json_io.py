@@ -47,6 +47,9 @@ def read_json(path: str) -> Any:
                         file=path, fix="fix the JSON syntax there") from None
     except RecursionError:
         raise UserError("JSON nested too deeply", file=path) from None
+    except ValueError as e:     # e.g. an integer of more than 4300 digits (Python's limit)
+        raise UserError(f"unreadable JSON number ({' '.join(str(e).split())[:80]})", file=path,
+                        fix="give numbers of ordinary size") from None
 
 
 class Ctx:

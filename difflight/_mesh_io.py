@@ -2,8 +2,12 @@
 
 `load_mesh` keeps the file's per-vertex normals when it has them (OBJ `vn`, PLY `nx ny nz`),
 normalised to unit length; otherwise it computes smooth angle-weighted vertex normals
-(`vertex_normals`). Vertices are taken as stored (`process=False`: nothing merged or reordered),
-except that trimesh gives an OBJ vertex used with several `vn` one vertex per normal.
+(`vertex_normals`) for all of them where a part of the file has none (trimesh reads an OBJ's
+objects as one mesh, and one whose faces give `vn` for only some vertices as one without
+normals). Vertices are taken as stored (`process=False`: nothing merged or reordered), except
+that trimesh gives an OBJ vertex used with several `vn` one vertex per normal and leaves out
+OBJ vertices no face uses (so an OBJ's vertex indices can differ from the file's; PLY and STL
+keep every vertex).
 """
 
 from __future__ import annotations

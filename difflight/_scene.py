@@ -59,6 +59,9 @@ class Object(eqx.Module):
         _one_of("Object", "shading", self.shading, _SHADINGS)
 
 
+_RASTER_MAX = {"samples": 16, "candidates": 256, "tile": 256}
+
+
 class RasterSettings(eqx.Module):
     """How triangles become pixels.
 
@@ -69,10 +72,10 @@ class RasterSettings(eqx.Module):
       centre to the triangle in output pixels); about 0.5 to 2 gives silhouette gradients over
       a pixel or two, 1e-4 is practically hard. `gamma`: the depth temperature, in units of
       the normalised inverse depth `1 - z_window` (0 at the far plane, 1 at the near one).
-    - `samples`: n for n x n supersampling per pixel.
+    - `samples`: n for n x n supersampling per pixel (at most 16).
     - `cull`: glCullFace mode, or "none" (GL_CULL_FACE disabled, GL's default).
     - `front_face`: glFrontFace, "ccw" (GL's default) or "cw".
-    - `candidates`: K, the nearest triangles kept per pixel.
+    - `candidates`: K, the nearest triangles kept per pixel (at most 256).
     - `tile`: the side, in (supersampled) pixels, of the screen tiles faces are binned into
       (8 was fastest on XLA:CPU for torus-256, see benchmarks/bench_render.py).
     - `faces_per_tile`, `tile_pairs`: static binning capacities (faces kept per tile, (tile,
@@ -108,6 +111,10 @@ class RasterSettings(eqx.Module):
             v = getattr(self, f)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"RasterSettings.{f} = {v!r} must be a positive integer")
+            if v > _RASTER_MAX[f]:
+                # (a huge value was an out-of-memory error deep in the binning or the scan)
+                raise ValueError(f"RasterSettings.{f} = {v!r} is too large; give at most "
+                                 f"{_RASTER_MAX[f]}")
         for f in ("faces_per_tile", "tile_pairs", "slots"):
             v = getattr(self, f)
             if v is not None and (not isinstance(v, int) or v < 1):

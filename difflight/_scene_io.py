@@ -79,6 +79,7 @@ from ._scene_schema import (
     LIGHT_MODEL_KEYS,
     MAX_SIZE,
     OBJECT_KEYS,
+    ORTHO_DEFAULTS,
     RASTER_KEYS,
     SCENE_KEYS,
     VIEW_KEYS,
@@ -133,16 +134,37 @@ def read_scene_file(path: str | os.PathLike, overrides: Mapping[str, Any] | None
         raise UserError("a scene file must hold a JSON object ({...}) at the top level",
                         file=path)
     if overrides:
+        old_size = doc.get("width", 256), doc.get("height", 256)
         doc = copy.deepcopy(doc)
         for k, v in overrides.items():
             if isinstance(v, dict) and isinstance(doc.get(k), dict):
                 doc[k] = {**doc[k], **v}
             else:
                 doc[k] = v
+        _ortho_follows_size(doc, old_size)
     builder = _Builder(path)
     scene = builder.scene(doc)
     views = builder.views(doc, scene)
     return SceneFile(path, doc, scene, views, [os.path.abspath(path), *builder.mesh_files])
+
+
+def _ortho_follows_size(doc: dict, old_size) -> None:
+    """A new width/height (`difflight render --size`) keeps an ortho camera's vertical
+    extent and widens or narrows its horizontal one about its centre, as gluPerspective's
+    aspect does for a perspective camera (an ortho view was stretched before). Values the
+    scene checks later (types, ranges) are left for those checks."""
+    try:
+        o = doc["camera"]["projection"]["ortho"]
+        ow, oh = (float(x) for x in old_size)
+        nw, nh = float(doc.get("width", 256)), float(doc.get("height", 256))
+        left, right = float(o.get("left", ORTHO_DEFAULTS["left"])), float(
+            o.get("right", ORTHO_DEFAULTS["right"]))
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return
+    if not (ow > 0 and oh > 0 and nw > 0 and nh > 0) or (nw / nh) == (ow / oh):
+        return
+    c, half = 0.5 * (left + right), 0.5 * (right - left) * (nw / nh) / (ow / oh)
+    doc["camera"]["projection"]["ortho"] = {**o, "left": c - half, "right": c + half}
 
 
 def scene_from_doc(doc: Mapping[str, Any], *, file: str | None = None,

@@ -45,6 +45,8 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
     if v < 1:
         raise argparse.ArgumentTypeError(f"{v} must be >= 1")
+    if v > 1_000_000:     # fitting.fit's MAX_STEPS (3e9 was an int32 overflow traceback)
+        raise argparse.ArgumentTypeError(f"{v} is too large; give at most 1000000")
     return v
 
 
@@ -155,13 +157,14 @@ def group_inputs(inputs: list[str]) -> list[tuple[str, list[str]]]:
     return groups
 
 
-def load_target(path: str, width: int, height: int, scene_path: str, srgb: bool):
+def load_target(path: str, width: int, height: int, scene_path: str, srgb: bool,
+                what: str = "target image"):
     """RGBA float64 (H, W, 4), checked to be an image of the scene's size."""
     import numpy as np
 
     from difflight._image_io import load_image
 
-    check_input_file(path, "target image")
+    check_input_file(path, what)
     try:
         img = load_image(path, srgb=srgb)
     except ValueError as e:
@@ -182,7 +185,7 @@ def load_target(path: str, width: int, height: int, scene_path: str, srgb: bool)
 def load_mask(path: str, width: int, height: int, scene_path: str):
     import numpy as np
 
-    img = load_target(path, width, height, scene_path, srgb=False)
+    img = load_target(path, width, height, scene_path, srgb=False, what="mask image")
     return (np.max(img[..., :3], axis=-1) > 0) & (img[..., 3] > 0)
 
 
@@ -228,6 +231,15 @@ class Job:
                     f"has {n} view{'s' if n > 1 else ''} but {len(targets)} target images "
                     "follow it", file=scene_path,
                     fix=f"give {n} target image{'s' if n > 1 else ''} after it, one per view")
+            if self.files:             # the README: every file needs the same objects, lights
+                first = self.files[0].scene
+                for what in ("objects", "lights"):
+                    a, b = len(getattr(first, what)), len(getattr(sf.scene, what))
+                    if a != b:
+                        raise UserError(f"has {b} {what} but {self.files[0].path} has {a}",
+                                        file=scene_path,
+                                        fix=f"give every scene file the same {what} (the "
+                                        "free parameters are shared)")
             self.files.append(sf)
             for scene, tgt in zip(sf.views, targets, strict=True):
                 self.views.append((scene, scene_path, tgt))
@@ -270,6 +282,11 @@ class Job:
             if path and os.path.splitext(path)[1].lower() not in _IMAGE_OUT:
                 raise UserError(f"{opt} must be a .png or .exr image", file=path,
                                 fix="give a .png file name")
+            if path and path.lower().endswith(".exr"):
+                from difflight._image_io import _EXR_FIX, exr_writable
+
+                if not exr_writable():     # refused before the fit, not after it
+                    raise UserError(f"{opt}: cannot write EXR images", file=path, fix=_EXR_FIX)
         if args.plot and os.path.splitext(args.plot)[1].lower() not in (".png", ".pdf",
                                                                         ".svg"):
             raise UserError("--plot must be a .png, .pdf or .svg file", file=args.plot)
@@ -408,6 +425,7 @@ def _run(args) -> int:
             "masks": list(args.mask or []), "srgb": bool(args.srgb),
             "alpha_mask": not args.no_alpha_mask, "max_steps": args.max_steps,
             "rtol": args.rtol, "atol": args.atol, "rms_tol": args.rms_tol,
+            "learning_rate": args.learning_rate,
             "wall_time": wall, "float": "float64",
             **result.as_dict(),
             "residual_gain": gains, "outputs": {k: v for k, v in job.outputs.items() if v},
@@ -439,6 +457,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     # one fit per process: compile time dominates (difflight/_xla.py); the user's XLA_FLAGS win
     os.environ.setdefault("XLA_FLAGS", quick_compile_flags())
+    # OpenCV (imageio's EXR backend) prints its warnings to stderr: errors say it in one line
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     import jax
 
     jax.config.update("jax_enable_x64", True)

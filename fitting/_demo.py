@@ -9,7 +9,8 @@ The example lives inside the package (`fitting/examples/`):
   start of the fit.
 
 `fit-material --demo [FOLDER]` copies the start scene and the target into FOLDER (default
-`./difflight-demo/`) and runs the same fit as
+`./difflight-demo/`; a new or empty folder, or one an earlier demo made, marked by the file
+`.fit-material-demo`: nothing of the user's is replaced) and runs the same fit as
 
     fit-material FOLDER/scene.json FOLDER/target.png --out FOLDER/fitted.json
         --report FOLDER/report.json --render FOLDER/fitted.png
@@ -39,6 +40,31 @@ DEMO_OUTPUTS = {"out": "fitted.json", "report": "report.json", "render": "fitted
                 "residual": "residual.png", "plot": "convergence.png"}
 
 
+MARKER = ".fit-material-demo"
+
+
+def _same_bytes(a: str, b: str) -> bool:
+    with open(a, "rb") as fa, open(b, "rb") as fb:
+        return fa.read() == fb.read()
+
+
+def _check_folder(folder: str, copies: dict) -> None:
+    """Refuse a folder of the user's: one that has files but is not a demo folder (no
+    MARKER), or a demo folder whose scene or target the user changed. (Before, the demo
+    replaced a scene.json it found, and then refused its own arguments.)"""
+    if not os.path.isdir(folder) or not os.listdir(folder):
+        return
+    if not os.path.isfile(os.path.join(folder, MARKER)):
+        raise UserError("the folder has files and is not a folder of an earlier demo; the demo "
+                        "writes scene.json, target.png, " + ", ".join(DEMO_OUTPUTS.values())
+                        + " there", file=folder, key="--demo",
+                        fix="give a new or empty folder")
+    for dst, src in copies.items():
+        if os.path.exists(dst) and not (os.path.isfile(dst) and _same_bytes(dst, src)):
+            raise UserError("differs from the demo's own file, which would replace it",
+                            file=dst, key="--demo", fix="move it away or give a new folder")
+
+
 def prepare_demo(args) -> None:
     """Copy the example into `args.demo` and point the inputs and outputs of `args` there."""
     if args.inputs:
@@ -52,11 +78,15 @@ def prepare_demo(args) -> None:
         if not os.path.isfile(path):  # pragma: no cover - a broken installation
             raise UserError("the bundled example is missing from the installation",
                             file=path, fix="reinstall difflight")
+    scene, target = os.path.join(folder, "scene.json"), os.path.join(folder, "target.png")
+    _check_folder(folder, {scene: DEMO_SCENE, target: DEMO_TARGET})
     try:
         os.makedirs(folder, exist_ok=True)
-        scene, target = os.path.join(folder, "scene.json"), os.path.join(folder, "target.png")
         shutil.copyfile(DEMO_SCENE, scene)
         shutil.copyfile(DEMO_TARGET, target)
+        with open(os.path.join(folder, MARKER), "w") as f:
+            f.write("made by fit-material --demo: its files here are rewritten by the next "
+                    "run\n")
     except OSError as e:
         raise UserError(f"cannot write the demo folder ({e.strerror})", file=folder,
                         fix="give a folder you can write to") from None

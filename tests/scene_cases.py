@@ -115,6 +115,11 @@ BAD_SCENES = [
      "outside GL's range [0, 128]"),
     ("range-width", _edit(("width",), 0), "width", "integer >= 1"),
     ("range-sigma", _edit(("raster", "sigma"), -1.0), "raster.sigma", "[0, inf)"),
+    # (these were out-of-memory tracebacks deep in the binning or the candidate scan)
+    ("range-samples", _edit(("raster", "samples"), 100000), "raster.samples",
+     "100000 is too large; give at most 16"),
+    ("range-tile", _edit(("raster", "tile"), 100000), "raster.tile", "at most 256"),
+    ("huge-integer", _raw_value(("width",), "1" + "0" * 5000), None, "unreadable JSON number"),
     ("enum-shading", _edit(("objects", 0, "shading"), "smooth"), "objects[0].shading",
      "use one of 'flat', 'gouraud', 'phong'"),
     ("enum-space", _edit(L + ("space",), "wrld"), "lights[0].space", "did you mean 'world'"),

@@ -183,8 +183,8 @@ def test_demo_runs_end_to_end_in_under_a_minute(tmp_path):
     assert r.returncode == 0, str(r)
     assert r.seconds < 60, f"the demo took {r.seconds:.1f} s"
     files = sorted(os.listdir(tmp_path / "out"))
-    assert files == ["convergence.png", "fitted.json", "fitted.png", "report.json",
-                     "residual.png", "scene.json", "target.png"]
+    assert files == [".fit-material-demo", "convergence.png", "fitted.json", "fitted.png",
+                     "report.json", "residual.png", "scene.json", "target.png"]
     truth = json.loads(open(DEMO_TRUTH).read())["objects"][0]["material"]
     got = json.loads((tmp_path / "out" / "fitted.json").read_text())["objects"][0]["material"]
     # An 8-bit target: flat regions round the same way, so the colours carry up to about
@@ -195,6 +195,33 @@ def test_demo_runs_end_to_end_in_under_a_minute(tmp_path):
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert report["converged"] and report["rms"] < 1 / 255
     assert "fit-material out/scene.json out/target.png --out out/fitted.json" in r.stderr
+
+
+def test_the_demo_replaces_nothing_of_the_users(tmp_path, capsys, monkeypatch):
+    """A folder with the user's files, or a demo folder whose scene the user edited, is
+    refused before anything is written (the demo replaced a scene.json it found, then
+    refused its own arguments); an earlier demo's folder is taken again."""
+    from fitting._cli import main
+    from fitting._demo import MARKER, _check_folder
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "scene.json").write_text('{"mine": 1}')
+    before = snapshot(tmp_path)
+    assert_main_refuses(main, ["--demo", "mine"], capsys, "mine", "is not a folder of an "
+                        "earlier demo", "give a new or empty folder")
+    assert_main_refuses(main, ["--demo", "mine", "--out", "mine/target.png"], capsys, "mine")
+    assert snapshot(tmp_path) == before
+    demo = tmp_path / "demo"
+    demo.mkdir()
+    (demo / MARKER).write_text("")
+    shutil.copyfile(DEMO_SCENE, demo / "scene.json")
+    shutil.copyfile(DEMO_TARGET, demo / "target.png")
+    copies = {str(demo / "scene.json"): DEMO_SCENE, str(demo / "target.png"): DEMO_TARGET}
+    _check_folder(str(demo), copies)                 # an earlier demo's: taken
+    (demo / "scene.json").write_text('{"edited": 1}')
+    with pytest.raises(Exception, match="differs from the demo's own file"):
+        _check_folder(str(demo), copies)
 
 
 def test_the_bundled_target_is_a_render_of_the_bundled_truth():
@@ -259,6 +286,9 @@ def bad_dir(fit_dir, tmp_path):
     shared = _start_doc()
     shared["views"] = [{"lights": [{"diffuse": [0.5, 0.5, 0.5, 1]}]}]
     write_doc(d / "shared.json", shared)
+    two = _start_doc()
+    two["objects"] = two["objects"] * 2
+    write_doc(d / "two.json", two)
     (d / "sub").mkdir()
     (d / "broken.json").write_text('{\n  "width": 32\n  "height": 32\n}')
     for name, edit in (("unknown", ("widht", 32)), ("wrongtype", ("height", [32])),
@@ -314,6 +344,10 @@ BAD_FIT_CASES = [
 # The command's own checks of arguments, views and outputs, run in this process (main()).
 MORE_BAD_CASES = [
     (["sub", "target.png", "--out", "f.json"], ["first input must be a scene file"]),
+    (["start.json", "target.png", "two.json", "target.png", "--out", "f.json"],
+     ["two.json", "has 2 objects but start.json has 1", "same objects"]),
+    (["start.json", "target.png", "--out", "f.json", "--max-steps", "3000000000"],
+     ["--max-steps", "too large"]),
     (["inline-mesh-index/bad.json", "target.png", "--out", "f.json"],
      ["objects[0].mesh.faces", "out of range"]),
     (["start.json", "target.png", "--out", "f.json", "--render", "target.png"],
@@ -405,3 +439,22 @@ def test_progress_in_a_log_and_on_a_terminal():
         for k in range(1, 4):
             p(k, 1.0 / k, 0.01 * k)
     assert p.live and p.calls == 3 and "step 3/50" in buf.getvalue()
+
+
+def test_an_exr_output_without_a_backend_is_refused_before_the_fit(bad_dir, capsys,
+                                                                   monkeypatch):
+    """Before, the fit ran, fitted.json was written, then save_image raised a traceback
+    (exit 1, which reads as 'did not converge')."""
+    import difflight._image_io as io
+    from difflight._cli import main as render_main
+    from fitting._cli import main
+
+    monkeypatch.chdir(bad_dir)
+    monkeypatch.setattr(io, "exr_writable", lambda: False)
+    before = snapshot(bad_dir)
+    assert_main_refuses(main, ["start.json", "target.png", "--out", "f.json", "--render",
+                               "f.exr"], capsys, "f.exr", "--render: cannot write EXR",
+                        "OPENCV_IO_ENABLE_OPENEXR")
+    assert_main_refuses(render_main, ["render", "start.json", "-o", "f.exr"], capsys,
+                        "f.exr", "cannot write EXR")
+    assert snapshot(bad_dir) == before

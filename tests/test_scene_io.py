@@ -319,3 +319,23 @@ def test_the_readme_scene_example_loads_and_round_trips(tmp_path):
     assert s.light_space == ("world", "eye") and len(s.objects) == 2
     save_scene(s, tmp_path / "again.json")
     assert _same(load_scene(tmp_path / "again.json"), s)
+
+
+def test_a_new_size_keeps_an_ortho_cameras_vertical_extent(tmp_path):
+    """`difflight render --size` (read_scene_file's overrides): ortho follows the new aspect
+    as perspective does; before, a 64x32 render of a 32x32 ortho scene stretched it 2:1."""
+    from difflight._scene_io import read_scene_file
+
+    doc = {"width": 32, "height": 32, "objects": [{"mesh": {"primitive": "sphere"}}],
+           "camera": {"projection": {"ortho": {"left": -1, "right": 3, "bottom": -1,
+                                               "top": 1}}}}
+    path = tmp_path / "o.json"
+    path.write_text(json.dumps(doc))
+    same = read_scene_file(path).scene.camera.projection
+    wide = read_scene_file(path, {"width": 64, "height": 32}).scene.camera.projection
+    np.testing.assert_allclose(np.asarray(wide)[0, 0], np.asarray(same)[0, 0] / 2)   # 2/(r-l)
+    w = np.asarray(wide)
+    assert abs(w[0, 0] * 1.0 + w[0, 3]) < 1e-12                    # the centre x = 1 stays
+    np.testing.assert_allclose(np.asarray(wide)[1], np.asarray(same)[1])
+    kept = read_scene_file(path, {"width": 16, "height": 16}).scene.camera.projection
+    np.testing.assert_array_equal(np.asarray(kept), np.asarray(same))
