@@ -25,7 +25,7 @@ import numpy as np
 from ._params import concrete_value
 from ._window import AREA_EPS, W_EPS, clip_vertices, face_setup, geometry
 
-__all__ = ["RasterPlan", "raster_plan", "margin", "tile_ranges", "bin_faces"]
+__all__ = ["RasterPlan", "raster_plan", "margin", "tile_ranges", "tile_side", "bin_faces"]
 
 _FALLBACK_FACES_PER_TILE = 256
 _FALLBACK_PAIRS_PER_FACE = 4
@@ -63,6 +63,14 @@ def margin(raster, dtype, xp=jnp):
     return xp.sqrt(sigma * log_inv_eps) * raster.samples + 1e-3
 
 
+def tile_side(scene) -> int:
+    """The side T of the screen tiles: `RasterSettings.tile`, but no larger than the
+    (supersampled) raster's longer side (a larger tile only scans samples outside the image:
+    a tile of 2048 on a 32 x 32 render took 68 s against 2 s)."""
+    r = scene.raster
+    return max(1, min(r.tile, max(scene.width, scene.height) * r.samples))
+
+
 def tile_ranges(scene, fs, m, xp=jnp):
     """Inclusive tile ranges `(tx0, tx1, ty0, ty1)` per face, tiles per face along x and y
     (0 for a face that touches none), and the tile grid `(ntx, nty)`.
@@ -71,7 +79,7 @@ def tile_ranges(scene, fs, m, xp=jnp):
     `y = HS - r - 0.5`, column c at `x = c + 0.5`.
     """
     r = scene.raster
-    S, T = r.samples, r.tile
+    S, T = r.samples, tile_side(scene)
     WS, HS = scene.width * S, scene.height * S
     ntx, nty = -(-WS // T), -(-HS // T)
     x, y = fs["x"], fs["y"]
@@ -135,7 +143,8 @@ def _plan_counts(ns, dtype) -> tuple[int, np.ndarray]:
 def tile_count(scene) -> int:
     """The number of `T x T` screen tiles of the (supersampled) raster."""
     r = scene.raster
-    return -(-scene.width * r.samples // r.tile) * -(-scene.height * r.samples // r.tile)
+    T = tile_side(scene)
+    return -(-scene.width * r.samples // T) * -(-scene.height * r.samples // T)
 
 
 def _phase_tiles(n: int, n_tiles: int) -> int:
@@ -251,7 +260,7 @@ def raster_plan(scene) -> RasterPlan:
     r = scene.raster
     n_faces = sum(o.faces.shape[0] for o in scene.objects)
     n_tiles = tile_count(scene)
-    tile_pixels = r.tile * r.tile
+    tile_pixels = tile_side(scene) ** 2
     ns = _numpy_scene(scene)
     if ns is not None:
         dtype = jnp.result_type(*[o.vertices for o in scene.objects])

@@ -26,7 +26,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._binning import RasterPlan
+from ._binning import RasterPlan, tile_side
 from ._numerics import safe_divide
 
 __all__ = ["edge_table", "n_candidates", "tile_candidates", "PACKED_TABLE"]
@@ -114,7 +114,7 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
     prefix of them only (see `_binning._phases`).
     """
     r = scene.raster
-    S, T = r.samples, r.tile
+    S, T = r.samples, tile_side(scene)
     HS, WS = scene.height * S, scene.width * S
     ntx, nty = tiles_xy
     soft = r.mode == "soft"

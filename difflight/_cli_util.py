@@ -57,9 +57,15 @@ class Parser(argparse.ArgumentParser):
 
 def parse_size(text: str) -> tuple[int, int]:
     """`"64x48"` -> (64, 48); an `argparse` type."""
+    from ._scene_schema import MAX_SIZE
+
     m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
     if not m or int(m.group(1)) < 1 or int(m.group(2)) < 1:
         raise argparse.ArgumentTypeError(f"invalid size {text!r}: give WIDTHxHEIGHT, e.g. 64x48")
+    if max(int(m.group(1)), int(m.group(2))) > MAX_SIZE:
+        # (before, the scene file was named for the option's value)
+        raise argparse.ArgumentTypeError(f"size {text!r} is too large: give at most {MAX_SIZE} "
+                                         "per side")
     return int(m.group(1)), int(m.group(2))
 
 

@@ -77,7 +77,8 @@ class RasterSettings(eqx.Module):
     - `front_face`: glFrontFace, "ccw" (GL's default) or "cw".
     - `candidates`: K, the nearest triangles kept per pixel (at most 256).
     - `tile`: the side, in (supersampled) pixels, of the screen tiles faces are binned into
-      (8 was fastest on XLA:CPU for torus-256, see benchmarks/bench_render.py).
+      (8 was fastest on XLA:CPU for torus-256, see benchmarks/bench_render.py); at most 256,
+      and no more than the raster's longer side is used.
     - `faces_per_tile`, `tile_pairs`: static binning capacities (faces kept per tile, (tile,
       face) pairs). None (default): exact from the concrete geometry, or a fallback inside a
       user's `jit`; see `difflight.raster_plan`.

@@ -107,6 +107,7 @@ MORE_BAD_RENDER_CASES = [   # in this process, through main()
     (["scene.json", "-o", "nowhere/x.png"], ["does not exist", "create it first"]),
     (["scene.json", "-o", "x.png", "--size", "big"], ["--size", "WIDTHxHEIGHT"]),
     (["scene.json", "-o", "x.png", "--size", "0x4"], ["--size", "WIDTHxHEIGHT"]),
+    (["scene.json", "-o", "x.png", "--size", "20000x1"], ["--size", "too large", "16384"]),
     (["scene.json", "-o", "x.png", "--mode", "fuzzy"], ["--mode", "invalid choice"]),
     (["scene.json"], ["-o/--out"]),
     ([".", "-o", "x.png"], ["is a folder"]),

@@ -201,6 +201,23 @@ def test_soft_candidates_keep_the_faces_with_the_largest_weights():
         assert lost.max() < 0.05, (K, lost.max())
 
 
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+def test_a_tile_larger_than_the_image_is_the_image(mode):
+    """`tile` is clamped to the raster's longer side (a 2048 tile on a 32 x 32 render
+    scanned 4M samples per face: 68 s against 2 s), with the same image."""
+    from difflight._binning import tile_side
+
+    s = dl.Scene(objects=[dl.Object(dl.uv_sphere(0.6, 10, 5))], lights=[dl.Light.light0()],
+                 camera=dl.Camera.look_at((0.0, -3.0, 1.0)), width=20, height=12,
+                 raster=dl.RasterSettings(mode=mode, sigma=0.5, gamma=1e-2))
+    big = dataclasses.replace(s, raster=dataclasses.replace(s.raster, tile=256))
+    assert tile_side(big) == 20 and tile_side(s) == 8
+    # (soft: equal keys are ordered by their place in the tile's list, which the tiles
+    # change, so sums can round differently)
+    np.testing.assert_allclose(np.asarray(dl.render(big)), np.asarray(dl.render(s)), rtol=0,
+                               atol=1e-6)
+
+
 def test_soft_tends_to_hard_as_sigma_and_gamma_vanish():
     hard = np.asarray(dl.render(_torus_scene("hard")))
     errs = []
