@@ -96,7 +96,31 @@ def prepare_demo(args) -> None:
             setattr(args, opt, os.path.join(folder, name))
     outs = " ".join(f"--{opt} {getattr(args, opt)}" for opt in DEMO_OUTPUTS)
     print(f"demo: fitting the bundled example, the same as:\n  fit-material {scene} {target} "
-          f"{outs}", file=sys.stderr)
+          f"{outs}{_other_options(args)}", file=sys.stderr)
+
+
+def _other_options(args) -> str:
+    """The options of `args` that differ from the parser's defaults (besides the inputs,
+    outputs and --demo), as command-line text: the 'same as' line repeats them."""
+    from ._cli import build_parser
+
+    out = []
+    for action in build_parser()._actions:
+        dest = action.dest
+        if dest in ("help", "inputs", "demo", *DEMO_OUTPUTS) or not action.option_strings:
+            continue
+        v = getattr(args, dest, action.default)
+        if v == action.default:
+            continue
+        flag = action.option_strings[-1]
+        if v is True:
+            out.append(flag)
+        elif isinstance(v, list):
+            out += ([flag, *map(str, v)] if action.nargs == "+" else
+                    [x for item in v for x in (flag, str(item))])
+        else:
+            out += [flag, str(v)]
+    return "".join(" " + x for x in out)
 
 
 def render_demo_target(truth: str = DEMO_TRUTH, target: str = DEMO_TARGET) -> None:

@@ -224,6 +224,19 @@ def test_the_demo_replaces_nothing_of_the_users(tmp_path, capsys, monkeypatch):
         _check_folder(str(demo), copies)
 
 
+def test_the_demos_same_as_line_repeats_the_options_given():
+    """It printed only the inputs and outputs: `--demo --solver adam` was not 'the same as'
+    the command it showed."""
+    from fitting._cli import build_parser
+    from fitting._demo import _other_options
+
+    args = build_parser().parse_args(["--demo", "--solver", "adam", "--free", "k_d", "k_s",
+                                      "--mask", "a.png", "--mask", "b.png", "--srgb"])
+    assert _other_options(args) == (" --free k_d k_s --solver adam --srgb --mask a.png "
+                                    "--mask b.png")
+    assert _other_options(build_parser().parse_args(["--demo"])) == ""
+
+
 def test_the_bundled_target_is_a_render_of_the_bundled_truth():
     want = dl.render(dl.load_scene(DEMO_TRUTH))
     got = dl.load_image(DEMO_TARGET)
