@@ -96,12 +96,17 @@ def ortho(left, right, bottom, top, near, far) -> Float[Array, "4 4"]:
 def translate(v: ArrayLike) -> Float[Array, "4 4"]:
     """glTranslate(x, y, z)."""
     v = _as_float(v)
+    if v.shape != (3,):
+        raise ValueError(f"translate takes (x, y, z); got shape {v.shape}")
     return jnp.eye(4, dtype=v.dtype).at[:3, 3].set(v)
 
 
 def scale(s: ArrayLike) -> Float[Array, "4 4"]:
     """glScale(sx, sy, sz) (a scalar scales uniformly)."""
-    s = jnp.broadcast_to(_as_float(s), (3,))
+    s = _as_float(s)
+    if s.shape not in ((), (3,)):
+        raise ValueError(f"scale takes a number or (sx, sy, sz); got shape {s.shape}")
+    s = jnp.broadcast_to(s, (3,))
     return jnp.diag(jnp.concatenate([s, jnp.ones((1,), s.dtype)]))
 
 

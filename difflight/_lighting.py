@@ -202,6 +202,23 @@ def _group_contribution(le, group, V, n, E, m, effects) -> Vec3:
     return jax.lax.scan(body, init, stacked)[0]
 
 
+def _check_inputs(effects, positions, normals, material, lights) -> None:
+    """ValueError for what would otherwise light the wrong thing silently: effects made for
+    another number of lights (extra lights were dropped, missing ones an IndexError), points
+    or normals whose last axis is not 3 (a (..., 2) array was lit as something else)."""
+    for name, a in (("positions", positions), ("normals", normals)):
+        if jnp.ndim(a) < 1 or jnp.shape(a)[-1] != 3:
+            raise ValueError(f"{name} has shape {jnp.shape(a)}; give (..., 3) eye-space "
+                             "vectors")
+    if not isinstance(material, Material):
+        raise ValueError(f"material must be a difflight.Material, got {type(material).__name__}")
+    lights = tuple(lights)
+    if len(effects.lights) != len(lights):
+        raise ValueError(f"the effects are for {len(effects.lights)} light(s), but "
+                         f"{len(lights)} are given; make them with shade_effects(materials, "
+                         "these lights, light_model)")
+
+
 def shade_channels(effects: ShadeEffects, positions: Float[Array, "... 3"],
                    normals: Float[Array, "... 3"], material: Material, lights: Sequence[Light],
                    light_model: LightModel, back_material: Material | None = None,
@@ -212,6 +229,7 @@ def shade_channels(effects: ShadeEffects, positions: Float[Array, "... 3"],
     `shade` into one loop over (..., 4) that recomputes the whole lighting for every channel,
     element by element (measured 44 ms against 3.5 ms for 262k points, one point light).
     """
+    _check_inputs(effects, positions, normals, material, lights)
     dtype = float_dtype(positions, normals)
     V = _split(jnp.asarray(positions, dtype))
     n = safe_normalize3(_split(jnp.asarray(normals, dtype)))
@@ -282,13 +300,20 @@ def shade_points(positions: Float[ArrayLike, "... 3"], normals: Float[ArrayLike,
     - `effects`: the structure to compile; derived from the concrete values when omitted.
 
     **Returns:** RGBA, clamped to [0, 1], alpha from the material's diffuse alpha; the dtype of
-    `positions`/`normals`.
+    `positions`/`normals`. Vectors are normalised safely: a zero, inf or NaN vector is taken
+    as the zero vector (no NaN in the colour; check your inputs for NaN yourself). Effects made
+    for another number of lights, or vectors not of length 3, raise ValueError.
 
     Compiled with `equinox.filter_jit`: a second call with the same structure and new numbers
     reuses the program.
     """
     light_model = LightModel() if light_model is None else light_model
     lights = tuple(lights)
+    if not all(isinstance(li, Light) for li in lights):
+        raise ValueError("lights must be a list of difflight.Light")
+    for name, m in (("material", material), ("back_material", back_material)):
+        if m is not None and not isinstance(m, Material):
+            raise ValueError(f"{name} must be a difflight.Material, got {type(m).__name__}")
     positions = jnp.asarray(positions)
     normals = jnp.asarray(normals)
     if effects is None:

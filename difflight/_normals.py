@@ -32,6 +32,9 @@ __all__ = ["face_normals", "vertex_normals", "crease_split", "crease_normals"]
 def _corners(vertices, faces):
     v = _as_float(vertices)
     f = jnp.asarray(faces, jnp.int32)
+    # (shapes are static, so this holds under jit too: (V, 2) vertices gave a (2,) "normal")
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"vertices {v.shape} and faces {f.shape} must be (V, 3) and (F, 3)")
     return v, f, v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
 
 

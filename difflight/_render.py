@@ -34,6 +34,23 @@ _LIGHT_PATH = re.compile(r"^(?:lights\[(\d+)\]|light)\.(\w+)")  # "light.X" is l
 _LIGHT_MODEL_PATH = re.compile(r"^light_model\.(\w+)")
 
 
+_MATERIAL_FIELDS = ("ambient", "diffuse", "specular", "emission", "shininess")
+_LIGHT_FIELDS = ("position", "ambient", "diffuse", "specular", "spot_direction",
+                 "spot_exponent", "spot_cutoff", "constant_attenuation", "linear_attenuation",
+                 "quadratic_attenuation")
+_LIGHT_MODEL_FIELDS = ("ambient", "local_viewer", "two_side")
+_GEOMETRY_PATH = re.compile(r"^objects\[\d+\]\.(transform|mesh)\b")
+
+
+def _field(path: str, name: str, allowed: tuple[str, ...]) -> str:
+    """`name` if it is one of `allowed`, else a ValueError naming the path (a misspelt free
+    field was taken as no field, and its term compiled out)."""
+    if name not in allowed:
+        raise ValueError(f"free path {path!r}: {name!r} is not a field there; use one of "
+                         + ", ".join(allowed))
+    return name
+
+
 def _parse_free(scene, free: Collection[str]):
     """Per object the free material fields, per light its free fields, and the light model's."""
     n_obj, n_light = len(scene.objects), len(scene.lights)
@@ -45,14 +62,18 @@ def _parse_free(scene, free: Collection[str]):
             i = int(m.group(1) or 0)
             if i >= n_obj:
                 raise ValueError(f"free path {path!r}: the scene has {n_obj} objects")
-            mat_free[i].add(m.group(3))
+            mat_free[i].add(_field(path, m.group(3), _MATERIAL_FIELDS))
         elif m := _LIGHT_PATH.match(path):
             j = int(m.group(1) or 0)
             if j >= n_light:
                 raise ValueError(f"free path {path!r}: the scene has {n_light} lights")
-            light_free[j].add(m.group(2))
+            light_free[j].add(_field(path, m.group(2), _LIGHT_FIELDS))
         elif m := _LIGHT_MODEL_PATH.match(path):
-            lm_free.add(m.group(1))
+            lm_free.add(_field(path, m.group(1), _LIGHT_MODEL_FIELDS))
+        elif path.startswith("objects[") and not _GEOMETRY_PATH.match(path):
+            raise ValueError(f"free path {path!r} is not a parameter path; an object's are "
+                             "objects[i].material.X, objects[i].back_material.X, "
+                             "objects[i].transform and objects[i].mesh.vertices")
         elif not path.startswith(("objects[", "camera", "raster", "background")):
             raise ValueError(
                 f"free path {path!r} is not a parameter path; use e.g. "

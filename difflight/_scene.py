@@ -57,6 +57,15 @@ class Object(eqx.Module):
 
     def __check_init__(self):
         _one_of("Object", "shading", self.shading, _SHADINGS)
+        if not isinstance(self.mesh, Mesh):
+            raise ValueError(f"Object.mesh must be a difflight.Mesh, got "
+                             f"{type(self.mesh).__name__}; build one with difflight.Mesh or a "
+                             "primitive (difflight.torus(), ...)")
+        for f in ("material", "back_material"):
+            v = getattr(self, f)
+            if v is not None and not isinstance(v, Material):
+                raise ValueError(f"Object.{f} must be a difflight.Material, got "
+                                 f"{type(v).__name__}")
 
 
 _RASTER_MAX = {"samples": 16, "candidates": 256, "tile": 256}
@@ -127,6 +136,8 @@ class RasterSettings(eqx.Module):
 
 
 def _lights(x):
+    if isinstance(x, Light):     # (a single Light was iterated as its fields)
+        raise ValueError("Scene.lights must be a list of Lights; give [light]")
     return tuple(x)
 
 
@@ -149,6 +160,7 @@ class Scene(eqx.Module):
     light_space: tuple[str, ...] | None = eqx.field(default=None, static=True)
 
     def __post_init__(self):
+        _lights(self.lights)
         if self.light_space is None:
             object.__setattr__(self, "light_space", ("world",) * len(self.lights))
         else:
@@ -157,10 +169,15 @@ class Scene(eqx.Module):
     def __check_init__(self):
         if len(self.light_space) != len(self.lights):
             raise ValueError(f"Scene.light_space has {len(self.light_space)} entries for "
-                             f"{len(self.lights)} lights; give one 'world' or 'eye' per light")
+                             f"{len(self.lights)} lights; give one 'world' or 'eye' per light "
+                             "(dataclasses.replace keeps the old ones: pass light_space=None "
+                             "with new lights)")
         for s in self.light_space:
             _one_of("Scene", "light_space", s, ("world", "eye"))
         _check_finite("Scene", "background", self.background)
+        if jnp.shape(self.background) != (4,):
+            raise ValueError(f"Scene.background has shape {jnp.shape(self.background)}; give "
+                             "RGBA, 4 numbers (glClearColor)")
         for f in ("width", "height"):
             v = getattr(self, f)
             if not isinstance(v, int) or v < 1:

@@ -87,7 +87,12 @@ def light_terms_at(effects: ShadeEffects, positions: Float[Array, "... 3"],
     xs, gains = [], []
     for le, idx in effects.light_groups():
         group = [lights[i] for i in idx]
-        a, d, x, g = _stack_over(le, group, V, n, E, effects)
+        # each term (L, N): a term the same at every point (a directional spot light's
+        # factor is) came out (L,), and `a * la[:, None]` an (L, L) product (two such lights:
+        # a shape error; three on a 3-vertex mesh: wrong colours, 0.015 off)
+        a, d, x, g = (None if t is None else jnp.broadcast_to(
+            t.reshape(t.shape + (1,) * (2 - t.ndim)), (len(idx), N))
+            for t in _stack_over(le, group, V, n, E, effects))
         cols = [(lights[i].ambient, lights[i].diffuse, lights[i].specular) for i in idx]
         if le.ambient:
             amb = amb or [zero] * 3

@@ -82,7 +82,9 @@ class FitResult:
       colour channels, `fitting._sparse_jac`) instead of the materialised one: same iterates;
       `spot_softness`: the spot-edge width used (0: GL's hard edge).
     - `warnings`: undetermined combinations, parameters at bounds; `undetermined`: the
-      combinations as tuples of field paths; `sigma`: `sqrt(RSS / (m - n))`.
+      combinations as tuples of field paths; `sigma`: `sqrt(RSS / (m - n))` over the *live*
+      residuals (those some parameter moves: uncovered, masked and saturated pixels carry no
+      information, so they count neither in RSS nor in m; the standard errors use this).
     """
 
     scene: Any

@@ -210,3 +210,35 @@ def test_traced_values_are_not_checked():
     assert build(jnp.nan, 0.0, 0.0) != build(jnp.nan, 0.0, 0.0)  # NaN passes through
     # grad traces too.
     assert jax.grad(lambda s: dl.Material(shininess=s).shininess * 2)(1000.0) == 2.0
+
+
+def test_inputs_that_lit_the_wrong_thing_are_refused():
+    """A helper's probe of the public API: each of these gave a silently wrong result or a
+    deep JAX error before."""
+    m, l0 = dl.Material(), dl.Light.light0()
+    p, n = np.zeros((1, 3)), np.ones((1, 3))
+    one = dl.shade_effects([m], [l0], dl.LightModel())
+    with pytest.raises(ValueError, match="effects are for 1 light"):     # 2 lights dropped
+        dl.shade_points(p, n, m, [l0] * 3, effects=one)
+    with pytest.raises(ValueError, match="positions has shape"):          # a (1, 2) point lit
+        dl.shade_points(np.zeros((1, 2)), np.ones((1, 2)), m, [l0])
+    with pytest.raises(ValueError, match="material must be a difflight.Material"):
+        dl.shade_points(p, n, dl.Light(), [l0])
+    with pytest.raises(ValueError, match="must be \\(V, 3\\)"):           # a (2,) "normal"
+        dl.face_normals(np.zeros((4, 2)), np.zeros((1, 3), int))
+    with pytest.raises(ValueError, match="translate takes"):
+        dl.translate((1.0, 2.0))
+    with pytest.raises(ValueError, match="scale takes"):
+        dl.scale((2.0, 3.0))
+    kw = dict(camera=dl.Camera.look_at((0.0, -3.0, 1.0)), width=8, height=8)
+    obj = dl.Object(dl.torus())
+    with pytest.raises(ValueError, match="Object.mesh must be a difflight.Mesh"):
+        dl.Object(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="Scene.lights must be a list"):
+        dl.Scene(objects=[obj], lights=l0, **kw)
+    with pytest.raises(ValueError, match="Scene.background has shape"):
+        dl.Scene(objects=[obj], lights=[], background=(0.5, 0.5, 0.5), **kw)
+    s = dl.Scene(objects=[obj], lights=[l0], **kw)
+    for bad in ("material.specualr", "objects[0].materail.specular", "lights[0].posiiton"):
+        with pytest.raises(ValueError, match="free path"):             # the term compiled out
+            dl.scene_effects(s, [bad])

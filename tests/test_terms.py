@@ -40,6 +40,25 @@ def test_points_terms_equal_shade(model, local_viewer):
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("n_points", [400, 3])
+def test_a_group_of_directional_spot_lights(n_points):
+    """A directional spot light's cone factor is the same at every point: for two of them in
+    one group the ambient term was an (L, L) product (a shape error), and for three on three
+    points silently wrong colours (0.015 off)."""
+    rng = np.random.default_rng(11)
+    V, n = random_points(rng, n_points)
+    V = V + np.array([0.0, 0.0, -4.0])
+    lights = [random_light(rng, "directional_spot") for _ in range(3)]
+    lm = random_light_model(rng)
+    mat = random_material(rng)
+    eff = dl.shade_effects((mat,), lights, lm)
+    assert len(eff.light_groups()) == 1
+    want = shade(eff, V, n, mat, lights, lm)
+    got = apply_material(eff, light_terms_at(eff, jnp.asarray(V), jnp.asarray(n), lights, lm),
+                         mat)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
 def test_terms_leave_out_what_the_effects_leave_out():
     rng = np.random.default_rng(1)
     V, n = random_points(rng, 10)
