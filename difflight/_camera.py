@@ -35,6 +35,18 @@ def _require(value, ok, message: str) -> None:
 def look_at(eye: ArrayLike, target: ArrayLike, up: ArrayLike) -> Float[Array, "4 4"]:
     """gluLookAt(eye, target, up): world to eye coordinates (the eye at the origin, looking -z)."""
     eye, target, up = (_as_float(x) for x in (eye, target, up))
+    for name, v in (("eye", eye), ("target", target), ("up", up)):
+        if v.shape != (3,):
+            raise ValueError(f"look_at: {name} must be 3 numbers, got shape {v.shape}")
+    e, t, u = (concrete_value(v) for v in (eye, target, up))
+    if e is not None and t is not None and u is not None:
+        # (traced values, inside a fit, are left to the safe normalisation)
+        if not np.any(t - e):
+            raise ValueError("look_at: eye and target are the same point; move the target "
+                             "away from the eye")
+        if not np.any(np.cross(t - e, u)):
+            raise ValueError("look_at: up is parallel to the viewing direction (or zero); "
+                             "give an up vector not along target - eye")
     f = safe_normalize(target - eye)
     s = safe_normalize(jnp.cross(f, up))
     u = jnp.cross(s, f)

@@ -228,3 +228,16 @@ def test_matrices_equal_mesa(gl):
                       lambda: GL.glRotated(-75, 1, 2, 3), lambda: GL.glScaled(2, 0.5, 3))
     got = dl.translate((1, -2, 3)) @ dl.rotate(-75, (1, 2, 3)) @ dl.scale((2, 0.5, 3))
     np.testing.assert_allclose(got, want, atol=2e-6)
+
+
+def test_a_degenerate_look_at_is_refused_when_concrete():
+    """eye == target, or up along the view, returned a singular matrix silently (scene files
+    refused both); traced values (inside a fit) still go through the safe normalisation."""
+    with pytest.raises(ValueError, match="eye and target are the same point"):
+        dl.look_at((0.0, 0.0, 1.0), (0.0, 0.0, 1.0), (0.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match="up is parallel"):
+        dl.look_at((0.0, -3.0, 0.0), (0.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+    with pytest.raises(ValueError, match="must be 3 numbers"):
+        dl.look_at((0.0, -3.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+    m = jax.jit(dl.look_at)(jnp.zeros(3), jnp.zeros(3), jnp.asarray([0.0, 0.0, 1.0]))
+    assert np.all(np.isfinite(np.asarray(m)))
