@@ -125,8 +125,9 @@ def finish(row, solve_s, warm_s):
                                          float(warm_s + loop * s / max(row["steps"], 1)))
     print(f"  {row['label']}: compile {row['compile_s']:.2f} s, {row['steps']} steps, "
           f"{row['result']}, error {row['final_error']:.2e}, solve {solve_s:.3f} s, "
-          f"to 1e-3: {_fmt(row['time_to_1e-3_clean_s'], 4)} s, "
-          f"to 1e-4: {_fmt(row['time_to_1e-4_clean_s'], 4)} s ({row['steps_to_1e-4']} steps)",
+          f"to 1e-3: {_seconds(row['time_to_1e-3_clean_s'])}, "
+          f"to 1e-4: {_seconds(row['time_to_1e-4_clean_s'])}"
+          + (f" ({row['steps_to_1e-4']} steps)" if row['steps_to_1e-4'] is not None else ""),
           flush=True)
     return row
 
@@ -160,6 +161,10 @@ def robustness(scene, target_scene):
               f"{row['warm_True']['solve_s']:.2f}", flush=True)
         out.append(row)
     return out
+
+
+def _seconds(x) -> str:
+    return "not reached" if x is None else f"{x:.4f} s"
 
 
 def _fmt(x, nd=3):

@@ -274,8 +274,10 @@ def main():
         json.dump(result, fh, indent=2)
     print()
     print(table(rows))
-    print(f"\nbaseline RSS (import jax + difflight): {result['baseline_rss_mib']} MiB; "
-          f"load average {os.getloadavg()}")
+    base = result.get("baseline_rss_mib")
+    print("\nbaseline RSS (import jax + difflight): "
+          + (f"{base:.0f} MiB" if base is not None else "not measured (--no-memory)")
+          + f"; load average {os.getloadavg()}")
 
 
 if __name__ == "__main__":
