@@ -28,7 +28,7 @@ import numpy as np
 from . import _free as F
 from ._views import target_scenes
 
-__all__ = ["cutoff_intervals", "hard_rss", "polish_cutoffs"]
+__all__ = ["cutoff_intervals", "hard_rss", "polish_cutoffs", "render_rss"]
 
 _FIRST_STEP = 0.01    # degrees
 _BISECTIONS = 8
@@ -40,6 +40,15 @@ def _hard_effects(effects):
                  for per in effects)
 
 
+def _unplanned(sc):
+    """`sc` without the binning plan and slot count a fit that moves the visibility gives it
+    (`_fit._planned`): rendered as `difflight.render` renders the returned scene."""
+    r = getattr(sc, "raster", None)
+    if r is None or (getattr(r, "plan", None) is None and getattr(r, "slots", None) is None):
+        return sc
+    return dataclasses.replace(sc, raster=dataclasses.replace(r, plan=None, slots=None))
+
+
 def _residual_images(st, data, values, effects):
     """Per target the weighted (H, W, C) render with `values` (scene units) under `effects`."""
     out = []
@@ -47,7 +56,7 @@ def _residual_images(st, data, values, effects):
         if st.fast:
             img = st.backend.shade_fragments(sc, data["frags"][t], effects=effects[t])
         else:
-            img = st.backend.render(sc, effects=effects[t])
+            img = st.backend.render(_unplanned(sc), effects=effects[t])
         n_ch = len(st.channels[t])
         out.append(np.asarray(img[..., :n_ch], np.float64)
                    * np.asarray(data["weights"][t], np.float64))
@@ -57,9 +66,14 @@ def _residual_images(st, data, values, effects):
 def hard_rss(st, data, xs: Sequence[np.ndarray]) -> float:
     """The residual sum of squares of the fitted values `xs` rendered with GL's hard cone
     edge: what the returned scene renders (the fit's own RSS is that of the soft edge)."""
+    return render_rss(st, data, xs, _hard_effects(st.effects))
+
+
+def render_rss(st, data, xs: Sequence[np.ndarray], effects) -> float:
+    """The residual sum of squares of the fitted values `xs` as the returned scene renders
+    them under `effects` (without the fit's binning plan)."""
     dtype = np.dtype(F.dtype_of(data["scene"]))
-    imgs = _residual_images(st, data, [jnp.asarray(x, dtype) for x in xs],
-                            _hard_effects(st.effects))
+    imgs = _residual_images(st, data, [jnp.asarray(x, dtype) for x in xs], effects)
     return float(sum(np.sum((a - np.asarray(t, np.float64) * np.asarray(w, np.float64)) ** 2)
                      for a, t, w in zip(imgs, data["targets"], data["weights"], strict=True)))
 

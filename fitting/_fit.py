@@ -51,7 +51,7 @@ import optimistix as optx
 from difflight._tracing import count_trace
 
 from . import _free as F
-from ._cutoff import cutoff_intervals, hard_rss, polish_cutoffs
+from ._cutoff import cutoff_intervals, hard_rss, polish_cutoffs, render_rss
 from ._normal_lm import NormalLevenbergMarquardt
 from ._result import FitResult, ParameterRow
 from ._solve import ProgressHook, compiled, history_size, solve_loop
@@ -718,6 +718,11 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
         # the target's), after the cutoff is moved to the hard edge's best fit
         xs = polish_cutoffs(st, problem.data, xs, softness)
         rss = hard_rss(st, problem.data, xs)
+    elif not st.fast:
+        # the fit rendered on a binning plan with headroom, whose larger faces-per-tile packs
+        # the soft candidates' keys coarser, so near-ties at the K-th slot can differ (2.5e-4
+        # in a pixel): the RMS and verdict are the returned scene's, as dl.render renders it
+        rss = render_rss(st, problem.data, xs, st.effects)
     m = problem.m
     rms = float(np.sqrt(rss / m)) if m else float("nan")
     name, message = result_name(code), result_message(code)

@@ -27,6 +27,10 @@ def test_a_soft_edge_sigma_fit():
     r = fitting.fit(_soft(0.2), tgt, free=["raster.sigma"])
     assert r.success and not r.fast_path, r.summary()
     np.testing.assert_allclose(r.value("raster.sigma"), 1.5, rtol=1e-6)
+    # the reported RMS is the returned scene's as dl.render renders it (the fit renders on a
+    # binning plan with headroom, whose coarser candidate keys can break near-ties otherwise)
+    rms = np.sqrt(np.mean((np.asarray(dl.render(r.scene))[..., :3] - tgt[..., :3]) ** 2))
+    assert r.rms == pytest.approx(rms, rel=1e-9, abs=1e-15)
     # the fitted scene is the caller's, with no plan of the fit's in it
     assert r.scene.raster.plan is None and r.scene.raster.slots is None
 
@@ -84,3 +88,16 @@ def test_a_batch_of_one_start_scene_shares_its_plan():
     r = fitting.fit_batch(_soft(0.2), tg, free=["raster.sigma"])
     np.testing.assert_allclose([x.value("raster.sigma")[0] for x in r.results], [0.8, 1.5],
                                rtol=1e-6)
+
+
+def test_the_reported_rms_is_the_returned_scenes():
+    """A gamma fit started at the truth: its plan's coarser candidate keys broke near-ties
+    otherwise than dl.render, and it reported RMS 4.9e-6 for a scene that dl.render puts at
+    4.7e-8 from the target. The fit still drifts by that much (gamma 0.2999945)."""
+    s = eqx.tree_at(lambda s: s.raster, sphere_scene(PLASTIC, mode="soft", n=32),
+                    dl.RasterSettings(mode="soft", sigma=0.5, gamma=0.3, candidates=32))
+    tgt = np.asarray(dl.render(s))
+    r = fitting.fit(s, tgt, free=["raster.gamma"])
+    rms = np.sqrt(np.mean((np.asarray(dl.render(r.scene))[..., :3] - tgt[..., :3]) ** 2))
+    assert r.rms == pytest.approx(rms, rel=1e-9) and rms < 1e-6
+    np.testing.assert_allclose(r.value("raster.gamma"), 0.3, rtol=1e-4)
