@@ -202,17 +202,27 @@ def _group_contribution(le, group, V, n, E, m, effects) -> Vec3:
     return jax.lax.scan(body, init, stacked)[0]
 
 
-def _check_inputs(effects, positions, normals, material, lights) -> None:
+def _check_types(material, back_material, lights) -> None:
+    """ValueError unless the materials are `Material`s and the lights `Light`s (a Light
+    given as the material was an AttributeError deep in the effects)."""
+    for name, m in (("material", material), ("back_material", back_material)):
+        if m is not None and not isinstance(m, Material):
+            raise ValueError(f"{name} must be a difflight.Material, got {type(m).__name__}")
+    if not all(isinstance(li, Light) for li in lights):
+        raise ValueError("lights must be a list of difflight.Light")
+
+
+def _check_inputs(effects, positions, normals, material, back_material, lights) -> None:
     """ValueError for what would otherwise light the wrong thing silently: effects made for
     another number of lights (extra lights were dropped, missing ones an IndexError), points
-    or normals whose last axis is not 3 (a (..., 2) array was lit as something else)."""
+    or normals whose last axis is not 3 (a (..., 2) array was lit as something else), and
+    `_check_types`."""
     for name, a in (("positions", positions), ("normals", normals)):
         if jnp.ndim(a) < 1 or jnp.shape(a)[-1] != 3:
             raise ValueError(f"{name} has shape {jnp.shape(a)}; give (..., 3) eye-space "
                              "vectors")
-    if not isinstance(material, Material):
-        raise ValueError(f"material must be a difflight.Material, got {type(material).__name__}")
     lights = tuple(lights)
+    _check_types(material, back_material, lights)
     if len(effects.lights) != len(lights):
         raise ValueError(f"the effects are for {len(effects.lights)} light(s), but "
                          f"{len(lights)} are given; make them with shade_effects(materials, "
@@ -229,7 +239,7 @@ def shade_channels(effects: ShadeEffects, positions: Float[Array, "... 3"],
     `shade` into one loop over (..., 4) that recomputes the whole lighting for every channel,
     element by element (measured 44 ms against 3.5 ms for 262k points, one point light).
     """
-    _check_inputs(effects, positions, normals, material, lights)
+    _check_inputs(effects, positions, normals, material, back_material, lights)
     dtype = float_dtype(positions, normals)
     V = _split(jnp.asarray(positions, dtype))
     n = safe_normalize3(_split(jnp.asarray(normals, dtype)))
@@ -309,11 +319,7 @@ def shade_points(positions: Float[ArrayLike, "... 3"], normals: Float[ArrayLike,
     """
     light_model = LightModel() if light_model is None else light_model
     lights = tuple(lights)
-    if not all(isinstance(li, Light) for li in lights):
-        raise ValueError("lights must be a list of difflight.Light")
-    for name, m in (("material", material), ("back_material", back_material)):
-        if m is not None and not isinstance(m, Material):
-            raise ValueError(f"{name} must be a difflight.Material, got {type(m).__name__}")
+    _check_types(material, back_material, lights)      # (before the effects read them)
     positions = jnp.asarray(positions)
     normals = jnp.asarray(normals)
     if effects is None:

@@ -15,6 +15,7 @@ reuses the program (trace counters "rasterize" and "shade_fragments").
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from collections.abc import Collection
 
@@ -22,6 +23,7 @@ import equinox as eqx
 from jaxtyping import Array, Float
 
 from ._effects import ShadeEffects, shade_effects
+from ._params import Light, LightModel, Material
 from ._raster import Fragments, rasterize
 from ._shading import SceneTerms, composite, scene_terms
 from ._tracing import count_trace
@@ -34,11 +36,8 @@ _LIGHT_PATH = re.compile(r"^(?:lights\[(\d+)\]|light)\.(\w+)")  # "light.X" is l
 _LIGHT_MODEL_PATH = re.compile(r"^light_model\.(\w+)")
 
 
-_MATERIAL_FIELDS = ("ambient", "diffuse", "specular", "emission", "shininess")
-_LIGHT_FIELDS = ("position", "ambient", "diffuse", "specular", "spot_direction",
-                 "spot_exponent", "spot_cutoff", "constant_attenuation", "linear_attenuation",
-                 "quadratic_attenuation")
-_LIGHT_MODEL_FIELDS = ("ambient", "local_viewer", "two_side")
+_MATERIAL_FIELDS, _LIGHT_FIELDS, _LIGHT_MODEL_FIELDS = (
+    tuple(f.name for f in dataclasses.fields(c)) for c in (Material, Light, LightModel))
 _GEOMETRY_PATH = re.compile(r"^objects\[\d+\]\.(transform|mesh)\b")
 
 

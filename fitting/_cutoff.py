@@ -84,9 +84,10 @@ def _edge_width(c: float, softness: float) -> float:
 
 
 def polish_cutoffs(st, data, xs: Sequence[np.ndarray], softness: float, n: int = 6,
-                   levels: int = 6) -> list[np.ndarray]:
+                   levels: int = 6) -> tuple[list[np.ndarray], float]:
     """`xs` with each free spot cutoff moved to where, within three soft-edge widths of the
-    fit, its hard-edged renders fit the targets best, where that beats the fitted value.
+    fit, its hard-edged renders fit the targets best, where that beats the fitted value; and
+    the hard-edged RSS of the values returned (`hard_rss`, not computed again).
 
     The soft edge biases the cutoff by a fraction of its width (a plane under a spot of 20
     degrees: fitted 20.0195, whose GL render then missed the target by RMS 0.026 on the cone's
@@ -97,6 +98,7 @@ def polish_cutoffs(st, data, xs: Sequence[np.ndarray], softness: float, n: int =
     the middle of that run is taken.
     """
     xs = [np.asarray(x, np.float64).copy() for x in xs]
+    rss = None
     for i, p in enumerate(st.params):
         if p.keys[-1] != "spot_cutoff":
             continue
@@ -128,7 +130,10 @@ def polish_cutoffs(st, data, xs: Sequence[np.ndarray], softness: float, n: int =
             lo, hi = grid[a] - step, grid[e] + step
         if best_r < r0 * (1.0 - 1e-9):
             xs[i][0] = best_c
-    return xs
+            rss = best_r
+        else:
+            rss = r0
+    return xs, (hard_rss(st, data, xs) if rss is None else rss)
 
 
 def cutoff_intervals(st, data, xs: Sequence[np.ndarray], threshold: float) -> dict:

@@ -36,7 +36,6 @@ lambda s: s.camera, s, cam2)`). Without `views`, every target is compared with `
 from __future__ import annotations
 
 import dataclasses
-import math
 import numbers
 import time
 import warnings
@@ -51,11 +50,12 @@ import optimistix as optx
 from difflight._tracing import count_trace
 
 from . import _free as F
-from ._cutoff import cutoff_intervals, hard_rss, polish_cutoffs, render_rss
+from ._cutoff import cutoff_intervals, polish_cutoffs, render_rss
 from ._normal_lm import NormalLevenbergMarquardt
 from ._result import FitResult, ParameterRow
 from ._solve import ProgressHook, compiled, history_size, solve_loop
 from ._solvers import (
+    check_number,
     extra_message,
     is_least_squares,
     make_solver,
@@ -450,10 +450,8 @@ def check_options(max_steps, rms_tol, noise) -> int:
             or not 1 <= max_steps <= MAX_STEPS):
         raise ValueError(f"max_steps = {max_steps!r} must be a positive integer, at most "
                          f"{MAX_STEPS:,} (the histories hold one entry per step)")
-    for name, v in (("rms_tol", rms_tol), ("noise", noise)):
-        if v is not None and not (isinstance(v, numbers.Real) and not isinstance(v, bool)
-                                  and math.isfinite(v) and v >= 0):
-            raise ValueError(f"{name} = {v!r} must be a finite number >= 0, or None")
+    check_number("rms_tol", rms_tol, none=True)
+    check_number("noise", noise, none=True)
     return int(max_steps)
 
 
@@ -716,8 +714,7 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
         # the fit saw the cutoff through a soft cone edge; the result is judged as GL renders
         # it (before: RMS 0.0105 and "target_not_reached" for a scene whose GL render was
         # the target's), after the cutoff is moved to the hard edge's best fit
-        xs = polish_cutoffs(st, problem.data, xs, softness)
-        rss = hard_rss(st, problem.data, xs)
+        xs, rss = polish_cutoffs(st, problem.data, xs, softness)
     elif not st.fast:
         # the fit rendered on a binning plan with headroom, whose larger faces-per-tile packs
         # the soft candidates' keys coarser, so near-ties at the K-th slot can differ (2.5e-4

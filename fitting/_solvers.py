@@ -78,6 +78,17 @@ def on_normal_equations(name: str, rtol: float, atol: float):
     return make(rtol=float(rtol), atol=float(atol))
 
 
+def check_number(name: str, v, none: bool = False) -> None:
+    """ValueError unless `v` is a finite real number >= 0 (NumPy scalars included, bools
+    not), or None where `none`."""
+    if none and v is None:
+        return
+    if not (isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+            and v >= 0):
+        raise ValueError(f"{name} = {v!r} must be a finite number >= 0"
+                         + (", or None" if none else ""))
+
+
 def make_solver(solver, rtol: float, atol: float, learning_rate: float = 1e-2):
     """The optimistix solver for a name in `SOLVERS`, or `solver` itself if it is one."""
     if isinstance(solver, optx.AbstractLeastSquaresSolver | optx.AbstractMinimiser):
@@ -86,9 +97,7 @@ def make_solver(solver, rtol: float, atol: float, learning_rate: float = 1e-2):
         raise ValueError(f"unknown solver {solver!r}; use one of " + ", ".join(SOLVERS)
                          + " or an optimistix least-squares solver or minimiser")
     for n, v in (("rtol", rtol), ("atol", atol), ("learning_rate", learning_rate)):
-        if not (isinstance(v, numbers.Real) and not isinstance(v, bool) and v >= 0
-                and math.isfinite(v)):
-            raise ValueError(f"{n} = {v!r} must be a finite number >= 0")
+        check_number(n, v)
     if not learning_rate > 0:   # Adam with a zero rate never moves, and "converges" at once
         raise ValueError(f"learning_rate = {learning_rate!r} must be > 0")
     return _named(solver.lower(), float(rtol), float(atol), float(learning_rate))
