@@ -123,8 +123,12 @@ def scale(s: ArrayLike) -> Float[Array, "4 4"]:
 
 
 def rotate(angle: ArrayLike, axis: ArrayLike) -> Float[Array, "4 4"]:
-    """glRotate(angle degrees, x, y, z): counter-clockwise about the (normalised) axis."""
-    angle, axis = _as_float(angle), safe_normalize(_as_float(axis))
+    """glRotate(angle degrees, x, y, z): counter-clockwise about the (normalised) axis.
+
+    A zero axis gives the identity, as Mesa's glRotate does (the formula would give
+    cos(angle) times the identity: a point reflection at 180 degrees)."""
+    angle, given = _as_float(angle), _as_float(axis)
+    axis = safe_normalize(given)
     x, y, z = axis[0], axis[1], axis[2]
     c, s = jnp.cos(jnp.deg2rad(angle)), jnp.sin(jnp.deg2rad(angle))
     C = 1 - c
@@ -133,6 +137,7 @@ def rotate(angle: ArrayLike, axis: ArrayLike) -> Float[Array, "4 4"]:
         jnp.stack([y * x * C + z * s, y * y * C + c, y * z * C - x * s]),
         jnp.stack([z * x * C - y * s, z * y * C + x * s, z * z * C + c]),
     ])
+    r = jnp.where(jnp.all(given == 0), jnp.eye(3, dtype=r.dtype), r)
     return jnp.eye(4, dtype=r.dtype).at[:3, :3].set(r)
 
 

@@ -19,6 +19,15 @@ __all__ = ["Mesh", "validate_mesh"]
 
 def _faces(x):
     a = np.asarray(x) if not hasattr(x, "aval") else x
+    if isinstance(a, np.ndarray) and a.size:
+        # (a cast to int32 truncated 2.7 to 2 and wrapped 2**32 + 2 to 2, silently)
+        if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+            raise ValueError(f"Mesh.faces must be integer vertex indices, got {a.dtype.name}")
+        if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a) & (a == np.round(a))):
+            raise ValueError("Mesh.faces must be integer vertex indices, got non-integer values")
+        if a.min() < -2 ** 31 or a.max() >= 2 ** 31:
+            raise ValueError("Mesh.faces holds indices beyond int32's range; a mesh has fewer "
+                             "than 2**31 vertices")
     a = jnp.asarray(a, dtype=jnp.int32)
     if a.ndim != 2 or a.shape[-1] != 3:
         raise ValueError(f"Mesh.faces must have shape (F, 3) (triangles), got shape {a.shape}")

@@ -4,10 +4,17 @@
 normalised to unit length; otherwise it computes smooth angle-weighted vertex normals
 (`vertex_normals`) for all of them where a part of the file has none (trimesh reads an OBJ's
 objects as one mesh, and one whose faces give `vn` for only some vertices as one without
-normals). Vertices are taken as stored (`process=False`: nothing merged or reordered), except
-that trimesh gives an OBJ vertex used with several `vn` one vertex per normal and leaves out
-OBJ vertices no face uses (so an OBJ's vertex indices can differ from the file's; PLY and STL
-keep every vertex).
+normals). Vertices are taken as stored (`process=False`: nothing merged), except that trimesh
+gives an OBJ vertex one copy per texture coordinate or normal it is used with and per material
+group (`usemtl`), orders an OBJ's faces by material, and leaves out OBJ vertices no face uses
+(so an OBJ's vertex and face indices can differ from the file's; PLY and STL keep every
+vertex and face). For an OBJ's computed normals, copies at the same position count as one
+vertex, so a UV seam or a material boundary is not a shading crease (use `crease_normals`
+for creases); STL and PLY triangles share normals only where they share vertices (STL's
+never do: its normals are the faces').
+
+Before trimesh reads an OBJ, its faces are checked (`_obj_check.py`): an index 0 (a 0-based
+file) and a polygon that is not convex (trimesh's fan would overlap) are refused.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import numpy as np
 from ._atomic import atomic_write_bytes
 from ._mesh import Mesh, validate_mesh
 from ._normals import vertex_normals
+from ._obj_check import check_obj
 
 __all__ = ["load_mesh", "save_mesh"]
 
@@ -44,6 +52,11 @@ def _geometries(scene):
             v = v @ t[:3, :3].T + t[:3, 3]
             if n is not None:
                 n = n @ np.linalg.inv(t[:3, :3])
+            if np.linalg.det(t[:3, :3]) < 0:
+                # a mirroring node turns the winding around (glTF: its triangles are then
+                # clockwise); swapping the first two corners keeps the last (GL's provoking
+                # vertex for flat shading)
+                f = f[:, [1, 0, 2]]
         out.append((v, f, n))
     return out
 
@@ -60,6 +73,9 @@ def load_mesh(path: str | os.PathLike, *, dtype=None) -> Mesh:
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise ValueError(f"mesh file {path} not found (or not a file)")
+    obj = path.lower().endswith(".obj")
+    if obj:
+        check_obj(path)
     try:
         scene = trimesh.load_scene(path, process=False)
     except Exception as err:  # trimesh raises many types for unknown or corrupt files
@@ -67,7 +83,8 @@ def load_mesh(path: str | os.PathLike, *, dtype=None) -> Mesh:
                          "give an OBJ, PLY or STL file") from None
     parts = _geometries(scene)
     if not parts:
-        raise ValueError(f"mesh file {path} has no faces (triangles); a mesh needs at least one")
+        raise ValueError(f"mesh file {path} has no faces (triangles) that trimesh could read "
+                         "(an empty, points-only or truncated file); a mesh needs at least one")
     offsets = np.cumsum([0] + [len(v) for v, _, _ in parts])
     vertices = np.concatenate([v for v, _, _ in parts])
     faces = np.concatenate([f + o for (_, f, _), o in zip(parts, offsets, strict=False)])
@@ -75,9 +92,19 @@ def load_mesh(path: str | os.PathLike, *, dtype=None) -> Mesh:
     mesh = validate_mesh(Mesh(jnp.asarray(vertices, dt), faces.astype(np.int32)), path)
     if all(n is not None for _, _, n in parts):
         n = np.concatenate([n for _, _, n in parts])
+        if not np.all(np.isfinite(n)):
+            raise ValueError(f"mesh file {path} has non-finite normals (inf or nan in its vn / "
+                             "nx ny nz); fix them or remove them to have them computed")
         length = np.linalg.norm(n, axis=1, keepdims=True)
         n = np.where(length > 0, n / np.where(length > 0, length, 1.0), 0.0)
         return Mesh(mesh.vertices, mesh.faces, jnp.asarray(n, dt))
+    if obj:
+        # trimesh's copies of one OBJ vertex (per texture coordinate, per material) are one
+        # vertex for the smooth normals
+        welded, weld = np.unique(vertices, axis=0, return_inverse=True)
+        weld = weld.reshape(-1)
+        normals = vertex_normals(jnp.asarray(welded, dt), weld[faces].astype(np.int32))[weld]
+        return Mesh(mesh.vertices, mesh.faces, normals)
     return Mesh(mesh.vertices, mesh.faces, vertex_normals(mesh.vertices, mesh.faces))
 
 

@@ -10,7 +10,10 @@
   threshold, the faces do not share a normal at that edge's vertices, so the vertex is split.
 
 Zero-area faces have normal 0 (and weight 0): they contribute nothing, and neither values nor
-gradients become NaN (all guarded maths is in `_numerics.py`).
+gradients become NaN (all guarded maths is in `_numerics.py`). "Zero" is relative: a face
+whose cross product is below `DEGENERATE_EPS` times the dtype's eps times the product of its
+two edge lengths (its sine is rounding noise: three numerically collinear vertices) counts as
+zero-area; its normal's direction would be noise, and at a collinear corner its angle is pi.
 """
 
 from __future__ import annotations
@@ -23,10 +26,21 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
 from ._mesh import Mesh
-from ._numerics import safe_atan2, safe_norm, safe_normalize
+from ._numerics import eps, safe_atan2, safe_norm, safe_normalize
 from ._params import _as_float
 
 __all__ = ["face_normals", "vertex_normals", "crease_split", "crease_normals"]
+
+DEGENERATE_EPS = 16.0   # a face is zero-area below this many eps of |e1| |e2| (its sine)
+
+
+def _unit_face_normals(a, b, c):
+    """(unit normals, raw cross products) of the faces; zero for (numerically) zero-area ones."""
+    e1, e2 = b - a, c - a
+    cross = jnp.cross(e1, e2)
+    tol = DEGENERATE_EPS * eps(cross.dtype)
+    flat = safe_norm(cross) <= tol * safe_norm(e1) * safe_norm(e2)
+    return jnp.where(flat[..., None], 0.0, safe_normalize(cross)), cross
 
 
 def _corners(vertices, faces):
@@ -46,8 +60,8 @@ def face_normals(vertices: Float[ArrayLike, "V 3"], faces: Int[ArrayLike, "F 3"]
     Un-normalised, its length is twice the face's area. (Compiled with `jax.jit`.)
     """
     _, _, a, b, c = _corners(vertices, faces)
-    n = jnp.cross(b - a, c - a)
-    return safe_normalize(n) if normalize else n
+    unit, cross = _unit_face_normals(a, b, c)
+    return unit if normalize else cross
 
 
 def _corner_angles(a, b, c):
@@ -69,9 +83,9 @@ def vertex_normals(vertices: Float[ArrayLike, "V 3"], faces: Int[ArrayLike, "F 3
     gets the zero normal. (Compiled with `jax.jit`; `weighting` is static.)
     """
     v, f, a, b, c = _corners(vertices, faces)
-    cross = jnp.cross(b - a, c - a)
+    unit, cross = _unit_face_normals(a, b, c)
     if weighting == "angle":
-        w = _corner_angles(a, b, c)[..., None] * safe_normalize(cross)[:, None, :]   # (F, 3, 3)
+        w = _corner_angles(a, b, c)[..., None] * unit[:, None, :]   # (F, 3, 3)
     elif weighting == "area":
         w = jnp.broadcast_to(cross[:, None, :], (f.shape[0], 3, 3))
     else:
@@ -113,14 +127,19 @@ def crease_split(vertices: Float[ArrayLike, "V 3"], faces: Int[ArrayLike, "F 3"]
         raise ValueError("crease_split decides the mesh's topology and needs concrete vertices, "
                          "got a traced array: call it outside jit/grad and use "
                          "vertex_normals(vertices[index], new_faces) inside")
-    v = np.asarray(vertices, np.float64)
+    given = np.asarray(vertices)
+    # ties at the threshold (a box's edges at 90) are decided at the vertices' own precision
+    e = float(np.finfo(given.dtype if np.issubdtype(given.dtype, np.floating)
+                       else np.float64).eps)
+    v = given.astype(np.float64)
     f = np.asarray(faces, np.int64)
     theta = float(crease_angle_deg)
     if not np.isfinite(theta) or not 0.0 <= theta <= 180.0:
         raise ValueError(f"crease_angle_deg must be in [0, 180], got {crease_angle_deg!r}")
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    e1, e2 = v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]
+    n = np.cross(e1, e2)
     length = np.linalg.norm(n, axis=1)
-    good = length > 0
+    good = length > DEGENERATE_EPS * e * np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1)
     n = np.where(good[:, None], n / np.where(good, length, 1.0)[:, None], 0.0)
     n_faces = len(f)
     # Half-edges: corner k of face i starts edge (f[i,k], f[i,k+1]).
@@ -144,7 +163,8 @@ def crease_split(vertices: Float[ArrayLike, "V 3"], faces: Int[ArrayLike, "F 3"]
     h1, h2 = np.concatenate(h1), np.concatenate(h2)
     f1, f2 = face_of[h1], face_of[h2]
     cos_t = np.cos(np.deg2rad(theta))
-    smooth = good[f1] & good[f2] & (f1 != f2) & (np.sum(n[f1] * n[f2], axis=1) >= cos_t - 1e-12)
+    cos_12 = np.sum(n[f1] * n[f2], axis=1)
+    smooth = good[f1] & good[f2] & (f1 != f2) & (cos_12 >= cos_t - DEGENERATE_EPS * e)
     h1, h2 = h1[smooth], h2[smooth]
     # Join the corners of the two faces at each of the edge's two vertices.
     ps, qs = [], []

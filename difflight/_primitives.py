@@ -34,6 +34,10 @@ def _check_size(name: str, value) -> float:
 
 def _mesh(vertices, faces, normals, dtype) -> Mesh:
     dt = jnp.result_type(float) if dtype is None else dtype
+    if not jnp.issubdtype(dt, jnp.floating):
+        # (an integer dtype truncated the coordinates and normals: a different shape)
+        raise ValueError(f"dtype must be a floating-point type (jnp.float32 or jnp.float64), "
+                         f"got {np.dtype(dt).name}")
     # Cast with NumPy first: handing JAX an array of the final dtype needs no eager XLA
     # conversion (which would compile one small program per new mesh shape).
     np_dt = np.dtype(jnp.dtype(dt))
@@ -127,6 +131,10 @@ def torus(major_radius: float = 1.0, minor_radius: float = 0.4, n_major: int = 4
     """
     major_radius = _check_size("major_radius", major_radius)
     minor_radius = _check_size("minor_radius", minor_radius)
+    if minor_radius >= major_radius:
+        # (a horn or spindle torus: the tube passes through the axis, faces fold inside out)
+        raise ValueError(f"a ring torus needs minor_radius < major_radius, got {minor_radius!r} "
+                         f">= {major_radius!r}")
     n_major = _check_count("n_major", n_major, 3)
     n_minor = _check_count("n_minor", n_minor, 3)
     u = 2 * np.pi * np.arange(n_major) / n_major

@@ -317,3 +317,75 @@ def test_a_scene_refuses_an_object_without_faces():
     no_verts = dl.Object(dl.Mesh(np.zeros((0, 3)), np.zeros((1, 3), int)))
     with pytest.raises(ValueError, match=r"objects\[0\]\.mesh has faces but no vertices"):
         dl.Scene(objects=[no_verts], lights=[], camera=cam, width=8, height=8)
+
+
+def test_rotate_about_a_zero_axis_is_the_identity():
+    """As Mesa's glRotate; the formula gave cos(angle) I (a mesh collapsed to a point at 90)."""
+    for angle in (30.0, 90.0, 180.0):
+        np.testing.assert_array_equal(np.asarray(dl.rotate(angle, (0.0, 0.0, 0.0))), np.eye(4))
+    np.testing.assert_allclose(np.asarray(dl.rotate(90.0, (0.0, 0.0, 2.0)))[:3, :3],
+                               [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-7)
+
+
+def test_silent_truncations_are_refused():
+    with pytest.raises(ValueError, match="ring torus needs minor_radius < major_radius"):
+        dl.torus(1.0, 1.0)
+    with pytest.raises(ValueError, match="dtype must be a floating-point type"):
+        dl.cylinder(1.0, 2.0, 8, dtype=np.int32)
+    with pytest.raises(ValueError, match="non-integer values"):
+        dl.Mesh(np.eye(3), [[0, 1, 2.7]])
+    with pytest.raises(ValueError, match="beyond int32's range"):
+        dl.Mesh(np.eye(3), np.array([[0, 1, 2 ** 32 + 2]], np.int64))
+    np.testing.assert_array_equal(np.asarray(dl.Mesh(np.eye(3), [[0, 1, 2.0]]).faces),
+                                  [[0, 1, 2]])
+
+
+def test_obj_face_checks(tmp_path):
+    p = tmp_path / "zero.obj"
+    p.write_text(QUAD_V + "f 0 1 2\n")
+    with pytest.raises(ValueError, match=r"line 5: vertex index 0; OBJ counts vertices from 1"):
+        dl.load_mesh(p)
+    # a concave pentagon (CCW): trimesh's fan from corner 1 overlaps itself
+    p = tmp_path / "concave.obj"
+    p.write_text("v 0 0 0\nv 2 0 0\nv 2 2 0\nv 1 0.5 0\nv 0 2 0\nf 1 2 3 4 5\n")
+    with pytest.raises(ValueError, match="line 6: a 5-sided face that is not convex"):
+        dl.load_mesh(p)
+    p = tmp_path / "convex.obj"                      # the same with the dent pushed out
+    p.write_text("v 0 0 0\nv 2 0 0\nv 2 2 0\nv 1 2.5 0\nv 0 2 0\nf 1 2 3 4 5\nf -3 -2 -1\n")
+    assert dl.load_mesh(p).n_faces == 4
+
+
+def test_obj_normals_are_smooth_across_uv_seams_and_materials(tmp_path):
+    """trimesh splits an OBJ vertex per texture coordinate and per material; the computed
+    normals were one-sided there (a shading crease not in the geometry)."""
+    body = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nvt 0 0\nvt 1 0\nvt 0 1\nvt 1 1\n"
+    for name, faces in [("mtl", "usemtl a\nf 1 2 3\nusemtl b\nf 1 4 2\n"),
+                        ("seam", "f 1/1 2/2 3/3\nf 1/4 4/3 2/1\n")]:
+        p = tmp_path / f"{name}.obj"
+        p.write_text(body + faces)
+        v, f, n = _np(dl.load_mesh(p))
+        fold = np.flatnonzero(np.all(v == [1.0, 0.0, 0.0], axis=1))
+        assert len(fold) >= 1
+        for i in fold:
+            np.testing.assert_allclose(n[i], [0, 1 / np.sqrt(2), 1 / np.sqrt(2)], atol=1e-6)
+
+
+def test_mirrored_gltf_node_keeps_faces_outward(tmp_path):
+    trimesh = pytest.importorskip("trimesh")
+    sph = trimesh.creation.icosphere(subdivisions=1)
+    _ = sph.vertex_normals
+    sc = trimesh.Scene()
+    sc.add_geometry(sph, node_name="n", geom_name="g", transform=np.diag([-1.0, 1, 1, 1]))
+    p = tmp_path / "m.glb"
+    sc.export(str(p))
+    v, f, n = _np(dl.load_mesh(p))
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    assert np.all(np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) > 0)
+    assert np.all(np.einsum("ij,ij->i", n, v) > 0)
+
+
+def test_non_finite_file_normals_are_refused(tmp_path):
+    p = tmp_path / "inf.obj"
+    p.write_text(QUAD_V + "vn inf 0 0\nvn 0 0 1\nf 1//1 2//2 3//2\n")
+    with pytest.raises(ValueError, match="non-finite normals"):
+        dl.load_mesh(p)

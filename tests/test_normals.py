@@ -244,3 +244,34 @@ def test_crease_with_degenerate_and_non_manifold_faces():
     assert fs[0, 0] == fs[1, 1] and fs[0, 0] != fs[2, 0]            # v0 shared by faces 0, 1
     np.testing.assert_array_equal(ns[fs[3]], 0.0)                   # degenerate: isolated
     assert np.all(np.isfinite(ns))
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_a_numerically_collinear_face_contributes_nothing(dtype):
+    """A T-junction fill A, M = 2A, B = 3A: its cross product is rounding noise, not zero, so
+    its "normal" was a random unit vector and, at M, its corner angle pi tilted M's angle-
+    weighted normal 62 degrees off the plane."""
+    a = np.array([0.1, 0.2, 0.3])
+    u = np.cross(a, [0.3, -0.2, 0.5])               # a direction in the plane, across A-B
+    v = np.stack([a, 2 * a, 3 * a, 2 * a + u, 2 * a - u])
+    plane = np.cross(a, u) / np.linalg.norm(np.cross(a, u))
+    faces = np.array([[0, 1, 3], [1, 2, 3], [0, 4, 1], [1, 4, 2], [0, 1, 2]])   # last: A M B
+    vv = jnp.asarray(v, dtype)
+    fn = np.asarray(dl.face_normals(vv, faces), np.float64)
+    np.testing.assert_array_equal(fn[4], 0.0)
+    for w in ("angle", "area"):
+        n = np.asarray(dl.vertex_normals(vv, faces, weighting=w), np.float64)
+        assert abs(abs(float(n[1] @ plane)) - 1.0) < 1e-5, (w, n[1])
+
+
+@pytest.mark.parametrize("angle", [0.0, 10.0, 37.0, 60.0])
+def test_crease_ties_at_the_threshold_follow_the_vertices_precision(angle):
+    """A float32 box rotated off the axes has dihedral angles 90 +- 1e-5 degrees: at a
+    threshold of exactly 90, every edge is joined (8 vertices), as in float64, not some."""
+    v, f = _shared_cube()
+    r = np.asarray(dl.rotate(angle, (1.0, 2.0, 0.5)))[:3, :3]
+    for dt in (np.float32, np.float64):
+        index, _ = dl.crease_split(np.asarray(v @ r.T, dt), f, 90.0)
+        assert len(index) == 8, (dt, len(index))
+        index, _ = dl.crease_split(np.asarray(v @ r.T, dt), f, 89.9)
+        assert len(index) == 24, (dt, len(index))
