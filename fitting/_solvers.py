@@ -48,8 +48,8 @@ def normal_solver():
     torus-256's 196,608 x 10 Jacobian, against 7 ms for `J^T J`. `lx.Normal(lx.Cholesky())`
     materialises `J` once (n forward-mode products; an SVD inner solver would instead apply
     `J` and its transpose per column). LM's system `J^T J + lambda I` is positive definite;
-    GN and Dogleg on a rank-deficient `J` (an undetermined combination) can produce a
-    non-finite step, which ends the fit with the "nonfinite" result (use LM there).
+    GN and Dogleg on a rank-deficient `J` (an undetermined combination) can end the fit with
+    the "singular" or "nonfinite" result (use LM there).
     """
     return lx.Normal(lx.Cholesky())
 
@@ -119,6 +119,11 @@ _SHORT = {
     "max_steps_reached": "linear_max_steps",
     "nonlinear_divergence": "diverged",
     "nonfinite": "nonfinite",
+    "nonfinite_input": "nonfinite",
+    "singular": "singular",
+    "breakdown": "linear_solve_failed",
+    "stagnation": "linear_solve_failed",
+    "conlim": "linear_solve_failed",
 }
 
 _MESSAGES = {
@@ -129,9 +134,14 @@ _MESSAGES = {
     "diverged": "the solver diverged; start closer or use 'lm'",
     "nonfinite": "non-finite values (NaN or inf) appeared during the solve; the last finite "
                  "point is reported",
+    "singular": "the step's linear system was singular (the targets do not determine some "
+                "combination of the free parameters); use 'lm', or hold some of them fixed",
+    "linear_solve_failed": "the step's linear solve failed; use 'lm'",
+    "linear_max_steps": "the step's linear solve ran out of iterations; use 'lm'",
     "target_not_reached": "the solver converged, but the RMS residual exceeds rms_tol: a "
-                          "local minimum, or targets these free parameters cannot reproduce "
-                          "(start elsewhere or free more parameters)",
+                          "local minimum, targets these free parameters cannot reproduce, or "
+                          "targets noisier than rms_tol (start elsewhere, free more "
+                          "parameters, or raise rms_tol to the targets' noise level)",
 }
 
 
@@ -146,7 +156,8 @@ def result_message(code: int) -> str:
     short = result_name(code)
     if short in _MESSAGES:
         return _MESSAGES[short]
-    return optx.RESULTS._index_to_message[int(code)] or short
+    # (optimistix's own texts are many lines addressed to developers)
+    return f"the solver stopped with optimistix's result {short!r}; use 'lm'"
 
 
 def extra_message(name: str) -> str:

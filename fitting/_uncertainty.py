@@ -15,10 +15,16 @@ the noise, i.e. when its standard error would exceed its own scale:
     s < max(sigma, noise)      (noise: 1 / (255 sqrt 12), 8-bit quantisation, by default)
 
 Each undetermined combination is reported by the fields with a large share in `v`
-(|v_i| >= 0.3), e.g. "lights[0].diffuse x material.diffuse"; those fields get an infinite
-standard error and the `undetermined` flag. The others' errors come from the pseudo-inverse on
-the determined subspace, mapped to scene components with the chart's Jacobian `G`
-(`cov_x = G cov G^T`).
+(|v_i| >= 0.3), e.g. "lights[0].diffuse x material.diffuse", and by those whose share alone
+would give them a standard error above their scale (`|v_i| threshold / s >= 1`: in an exact
+ambiguity such as `k_e + 0.2 k_a`, the emission's share can be 0.065); those fields get an
+infinite standard error and the `undetermined` flag, as does a coordinate whose error over
+all directions together exceeds its scale (`threshold^2 sum_k v_ki^2 / s_k^2 >= 1`). The
+others' errors are the marginal ones over every direction, the undetermined included (a
+pseudo-inverse on the determined subspace alone treated those as known exactly, and halved the
+errors of parameters correlated with a flagged one: 0.0104 against a Monte Carlo spread of
+0.0157), mapped to scene components with the chart's Jacobian `G` (`cov_x = G cov G^T`).
+Directions with `s` below `1e-12 s_max` count as exact nulls (rounding).
 
 A spot cutoff fitted with a soft cone edge also gets the interval of cutoffs that GL's hard
 edge cannot tell apart (`fitting._cutoff`): where it is wider than the Jacobian says, its
@@ -38,6 +44,7 @@ __all__ = ["Uncertainty", "analyse", "noise_threshold", "residual_sigma", "NOISE
 
 NOISE_8BIT = 1.0 / (255.0 * np.sqrt(12.0))
 _SHARE = 0.3
+_NULL_RTOL = 1e-12   # singular values below this times the largest are exact nulls (rounding)
 
 
 @dataclasses.dataclass
@@ -126,20 +133,27 @@ def analyse(R: np.ndarray, G: np.ndarray, scales: np.ndarray, rss: float, m: int
     threshold = noise_threshold(rss, m, n, noise)
     if threshold == 0.0:
         threshold = 1e-12 * (s[0] if s.size else 1.0)
-    und_local = np.zeros(n, bool)
+    s_eff = np.maximum(s, _NULL_RTOL * (s[0] if s.size else 1.0))
+    s_eff = np.where(s_eff > 0, s_eff, 1.0)
+    # (share * threshold / s)^2 per direction and coordinate: summed over the directions, the
+    # coordinate's squared standard error in scale units at the threshold's noise
+    reach = (Vt * (threshold / s_eff)[:, None]) ** 2 if n else np.zeros((0, 0))
+    und_local = reach.sum(axis=0) >= 1.0 if n else np.zeros(0, bool)
     combos = []
     for i in range(n):
         if s[i] >= threshold:
             continue
         v = Vt[i]
-        involved = np.abs(v) >= _SHARE
+        involved = (np.abs(v) >= _SHARE) | (reach[i] >= 1.0)
         if not involved.any():
             involved = np.abs(v) >= np.abs(v).max() * 0.5
         und_local |= involved
         fields = tuple(sorted({local_field[j] for j in np.flatnonzero(involved)}))
         comps = [local_names[j] for j in np.flatnonzero(involved)]
         combos.append((fields, comps, float(s[i]), v))
-    det = s >= threshold
+    # the marginal errors over every direction but the exact nulls, where only undetermined
+    # coordinates (infinite anyway) have a share beyond rounding
+    det = s > _NULL_RTOL * (s[0] if s.size else 1.0)
     Vd = Vt[det]
     if np.isfinite(sigma):
         # cov of the scaled coordinates u = delta / scales: sigma^2 V diag(1/s^2) V^T

@@ -207,6 +207,37 @@ def test_exact_ambiguity_is_named_and_gets_inf():
     assert "p0 x p1" in unc.warnings()[0]
 
 
+def test_a_lopsided_exact_ambiguity_flags_both_fields():
+    """r = k_e + 0.2 k_a with scales 1e-2 and 0.5: the null vector's shares are about 0.04
+    and 1.0; the emission (below the 0.3 share) got a small finite error before."""
+    rng = np.random.default_rng(3)
+    m = 300
+    b = rng.uniform(0.1, 1, m)
+    J = np.stack([np.full(m, 0.2), np.ones(m), b], axis=1)       # d/dk_a, d/dk_e, other
+    R = np.linalg.qr(J, mode="r")
+    unc = analyse(R, np.eye(3), np.asarray([0.5, 1e-2, 1.0]), 1e-4, m, _params(3))
+    assert unc.undetermined.tolist() == [True, True, False]
+    assert unc.combinations[0][0] == ("p0", "p1")
+    assert np.isinf(unc.stderr[:2]).all() and np.isfinite(unc.stderr[2])
+
+
+def test_a_weakly_determined_partner_does_not_shrink_the_others_errors():
+    """A direction below the noise flags the parameter that dominates it; the others keep
+    their marginal errors over every direction (the determined subspace alone halved them)."""
+    theta = np.arcsin(0.2)                        # parameter 0's share in the weak direction
+    V = np.asarray([[np.cos(theta), np.sin(theta)], [-np.sin(theta), np.cos(theta)]])
+    m, noise = 100, 1e-2
+    s = np.asarray([10.0, 0.5 * noise])           # the second direction is undetermined
+    J = np.vstack([np.diag(s) @ V, np.zeros((m - 2, 2))])
+    sigma = noise                                 # RSS / (m - n) = noise^2
+    unc = analyse(np.linalg.qr(J, mode="r"), np.eye(2), np.ones(2), sigma ** 2 * (m - 2), m,
+                  _params(2), noise=noise)
+    assert unc.undetermined.tolist() == [False, True]
+    want = sigma * np.sqrt(np.diag(np.linalg.inv(J.T @ J)))[0]      # 0.4 of its scale
+    np.testing.assert_allclose(unc.stderr[0], want, rtol=1e-9)
+    assert unc.stderr[0] > 10 * sigma * np.cos(theta) / s[0]   # the truncated value
+
+
 def test_no_degrees_of_freedom_gives_inf_errors_without_a_warning():
     # m <= n live residuals (e.g. only a colour's alpha free: no residual moves with it)
     J = np.asarray([[1.0, 0.0], [0.0, 0.0]])
@@ -386,3 +417,16 @@ def test_light_colour_fit_on_points():
     start = sphere_scene(PLASTIC, lights=[white_point(diffuse=(0.3, 0.3, 0.3, 1))])
     r = fitting.fit(start, tgt, free=["lights[0].diffuse"], backend=points_backend())
     np.testing.assert_allclose(r.value("lights[0].diffuse"), [0.9, 0.7, 0.5], rtol=1e-6)
+
+
+def test_every_result_code_has_a_short_one_line_message():
+    """GN's "singular" carried lineax's 17-line text addressed to developers."""
+    import optimistix as optx
+
+    from fitting._solvers import result_message, result_name
+    for name, item in optx.RESULTS._name_to_item.items():
+        code = int(item._value)
+        msg = result_message(code)
+        assert "\n" not in msg and 0 < len(msg) < 240, (name, msg)
+        assert "bug" not in msg
+    assert result_name(int(optx.RESULTS._name_to_item["singular"]._value)) == "singular"
