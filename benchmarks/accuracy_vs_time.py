@@ -297,10 +297,11 @@ KNOBS = {
     "soft_candidates": ("candidates", [1, 4, 8, 16, 32], [], [], True),
     "tessellation": ("tess", [0, 1, 2, 3, 4], [0, 1, 2], [], False),
     # several soft settings at once: what silhouette gradients need (see the README)
-    "soft_combo": (None, ["float64 s0.1 g0.001 K16", "float32 s0.1 g0.01 K32",
-                          "float32 s1 g0.01 K32"], [], [], True),
+    "soft_combo": (None, ["float32 s0.1 g0.003 K16", "float64 s0.1 g0.001 K16",
+                          "float32 s0.1 g0.01 K32", "float32 s1 g0.01 K32"], [], [], True),
 }
-COMBOS = {"float64 s0.1 g0.001 K16": dict(dtype="float64", sigma=0.1, gamma=1e-3, candidates=16),
+COMBOS = {"float32 s0.1 g0.003 K16": dict(sigma=0.1, gamma=3e-3, candidates=16),
+          "float64 s0.1 g0.001 K16": dict(dtype="float64", sigma=0.1, gamma=1e-3, candidates=16),
           "float32 s0.1 g0.01 K32": dict(sigma=0.1, gamma=1e-2, candidates=32),
           "float32 s1 g0.01 K32": dict(sigma=1.0, gamma=1e-2, candidates=32)}
 

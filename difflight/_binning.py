@@ -1,9 +1,9 @@
 """Binning triangles into screen tiles, and the static plan (capacities) that it needs.
 
 Each triangle's screen bounding box (enlarged in soft mode by the margin `m` beyond which
-`sigmoid(-d^2 / sigma)` is below the dtype's eps) lists the `T x T` tiles it touches. The
-(tile, face) pairs are sorted by tile (stable, so each tile's faces stay in draw order) and each
-tile keeps its first `M` faces.
+`sigmoid(-d^2 / sigma)` is below `COVERAGE_CUTOFF`, 2^-23 in every dtype) lists the `T x T`
+tiles it touches. The (tile, face) pairs are sorted by tile (stable, so each tile's faces stay
+in draw order) and each tile keeps its first `M` faces.
 
 `M` (faces per tile), the pair capacity and the scan phases are static (they shape the
 program). `raster_plan` takes them from the concrete geometry with NumPy, before compiling and
@@ -53,12 +53,29 @@ def _pow2(n: int) -> int:
     return 1 << max(0, int(math.ceil(math.log2(max(1, n)))))
 
 
+COVERAGE_CUTOFF = 2.0 ** -23   # soft mode: faces whose coverage D is below this are dropped
+
+
 def margin(raster, dtype, xp=jnp):
-    """Soft mode: the supersampled-pixel distance beyond which `sigmoid(-d^2/sigma) < eps`
-    (`d^2 > sigma log(1/eps)`); hard mode: 1e-3 (only widens the boxes)."""
+    """Soft mode: the supersampled-pixel distance beyond which `sigmoid(-d^2/sigma)` is below
+    `COVERAGE_CUTOFF` (`d^2 > sigma log(1/cutoff)`); hard mode: 1e-3 (only widens the boxes).
+
+    One cutoff for every dtype (float32's eps; SoftRas drops faces below its `dist_eps`, 1e-4,
+    the same way). It bounds a dropped face's coverage, not its share of a pixel's colour:
+    with a small gamma the depth term `exp(z / gamma)` lets a face of coverage 1e-11 outweigh
+    the background (or a farther face that covers the pixel) by e^245, so the nearest face's
+    colour reaches out to the margin while alpha falls to 0 (SoftRas' and PyTorch3D's blends do
+    the same out to their cutoffs). With the dtype's eps as the cutoff (before), float32 and
+    float64 cut that band at 4.0 and 6.0 sqrt(sigma) and their renders differed by up to 0.98
+    (torus at 64 x 64, sigma 1, gamma 1e-4: 1,028 of 4,096 pixels above 0.01, 29 of them of
+    alpha >= 0.5); now by 1e-4. The price: a colour's fade to the background, where
+    `D exp((z - 1e-3) / gamma) ~ 1`, must lie inside the margin for silhouette gradients,
+    i.e. `(z - 1e-3) / gamma <~ 16` (float64 at gamma 1e-3 had them from its wider margin).
+    A cutoff on that weight instead of on D would be exact, but its margin grows with
+    `z / gamma` (18 pixels on torus-256 at gamma 1e-4)."""
     if raster.mode == "hard":
         return xp.asarray(1e-3, dtype)
-    log_inv_eps = -math.log(float(jnp.finfo(dtype).eps))
+    log_inv_eps = -math.log(COVERAGE_CUTOFF)      # (not the dtype's eps: see above)
     sigma = xp.maximum(xp.asarray(raster.sigma, dtype), 0.0)
     return xp.sqrt(sigma * log_inv_eps) * raster.samples + 1e-3
 

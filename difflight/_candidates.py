@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from ._binning import RasterPlan, tile_side
-from ._numerics import safe_divide
+from ._numerics import safe_divide, soft_width
 
 __all__ = ["edge_table", "n_candidates", "tile_candidates", "PACKED_TABLE"]
 
@@ -140,9 +140,8 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
         return [col[i][..., None] for col in table]
 
     if soft:
-        tiny = float(jnp.finfo(dtype).tiny)
-        inv_sig = 1.0 / (jnp.maximum(jnp.asarray(r.sigma, dtype), tiny) * (S * S))
-        inv_gam = 1.0 / jnp.maximum(jnp.asarray(r.gamma, dtype), tiny)
+        inv_sig = 1.0 / (soft_width(r.sigma, dtype) * (S * S))
+        inv_gam = 1.0 / soft_width(r.gamma, dtype)
 
     def soft_keys(ids, m, X, Y):
         """Packed selection keys of faces `ids` (R, n) (rounds `m` (R,)) on the pixels X, Y

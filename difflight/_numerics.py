@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike
 
 __all__ = [
     "tiny",
     "eps",
+    "soft_width",
     "safe_divide",
     "safe_sqrt",
     "safe_norm",
@@ -45,6 +47,15 @@ def float_dtype(*xs: ArrayLike):
 def tiny(dtype) -> float:
     """Smallest positive normal number of `dtype`."""
     return float(jnp.finfo(dtype).tiny)
+
+
+def soft_width(x: ArrayLike, dtype) -> Array:
+    """A soft raster's sigma or gamma as a divisor: `x` floored at `sqrt(tiny)` of `dtype`.
+
+    0 is the hard limit, which a width of `sqrt(tiny)` (1e-19 in float32) already renders
+    exactly (safe_divide's fallback 0 made every coverage sigmoid(0) = 1/2 and dropped the
+    depth term); the floor keeps `d^2 / width` and `1 / width` finite for any image size."""
+    return jnp.maximum(jnp.asarray(x, dtype), float(np.sqrt(jnp.finfo(dtype).tiny)))
 
 
 def eps(dtype) -> float:

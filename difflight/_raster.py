@@ -16,10 +16,12 @@ The data path (all in window coordinates of the *supersampled* raster, `WS = W *
    per `RasterSettings.cull`. Triangles with `|A|` below `AREA_EPS` (degenerate or edge-on)
    cover nothing, in both modes.
 3. **Binning (no gradient, `_binning.py`).** Each triangle's screen bounding box, enlarged in
-   soft mode by the distance `m = sqrt(sigma * log(1/eps))` beyond which the sigmoid is below
-   the dtype's eps, lists the `T x T` tiles it touches; each tile keeps its faces in draw
-   order. The static capacities come from the concrete geometry (NumPy, see `raster_plan`)
-   or, inside a user's `jit`, from `RasterSettings` / a fallback.
+   soft mode by the distance `m = sqrt(sigma * log(1/c))` beyond which the sigmoid is below
+   `c = COVERAGE_CUTOFF` (2^-23 in every dtype, so float32 and float64 keep the same faces;
+   with a small gamma, RGB keeps a face's colour out to `m` at alpha ~ 0: `_binning.margin`),
+   lists the `T x T` tiles it touches; each tile keeps its faces in draw order. The static
+   capacities come from the concrete geometry (NumPy, see `raster_plan`) or, inside a user's
+   `jit`, from `RasterSettings` / a fallback.
 4. **Candidates (no gradient, `_candidates.py`).** A `jax.lax.scan` over rounds: round m
    evaluates face m of every tile on that tile's samples and updates per-sample running
    results (hard: the nearest covering face by GL's top-left rule and GL_LESS, K = 1; soft:
@@ -72,7 +74,7 @@ from ._binning import (
 from ._candidates import edge_table, n_candidates, tile_candidates
 from ._compact import _round_up, capacity, materialize, materialize_index, scatter, select
 from ._eye import eye_vertices
-from ._numerics import safe_divide
+from ._numerics import safe_divide, soft_width
 from ._params import concrete_value
 from ._tracing import count_trace
 from ._window import clip_vertices, face_setup, geometry, signed_area2
@@ -200,11 +202,11 @@ def _slot_quantities(scene, fs, f, X, Y):
                      _segment_dist2(X, Y, x[0], y[0], x[1], y[1]))
     inside = (lam[0] >= 0) & (lam[1] >= 0) & (lam[2] >= 0)
     dtype = table.dtype
-    sigma = jnp.asarray(r.sigma, dtype)
-    gamma = jnp.asarray(r.gamma, dtype)
+    sigma = soft_width(r.sigma, dtype)
+    gamma = soft_width(r.gamma, dtype)
     # d in output pixels: d_out^2 = d_ss^2 / S^2
-    arg = safe_divide(jnp.where(inside, d2, -d2), sigma * (S * S))
-    logit = jax.nn.log_sigmoid(arg) + safe_divide(1.0 - zw, gamma)
+    arg = jnp.where(inside, d2, -d2) / (sigma * (S * S))
+    logit = jax.nn.log_sigmoid(arg) + (1.0 - zw) / gamma
     return bary, front, logit, jax.nn.log_sigmoid(-arg)
 
 
@@ -243,8 +245,7 @@ def _pixel_quantities(scene, fs, face, n_slots, slots=None):
         return idx, slot_face, bary, ok.astype(dtype), front, 1.0 - first, first
     logit = scatter(jnp.where(ok, logit, 0.0), idx, N0).reshape(HS, WS, K)
     log_1md = scatter(jnp.where(ok, log_1md, 0.0), idx, N0).reshape(HS, WS, K)
-    gamma = jnp.asarray(r.gamma, dtype)
-    bg = safe_divide(jnp.asarray(BACKGROUND_DEPTH, dtype), gamma)
+    bg = jnp.asarray(BACKGROUND_DEPTH, dtype) / soft_width(r.gamma, dtype)
     masked = jnp.where(has, logit, -jnp.inf)
     mx = jax.lax.stop_gradient(jnp.maximum(jnp.max(masked, axis=-1), bg))[..., None]
     ex = jnp.where(has, jnp.exp(jnp.where(has, logit - mx, 0.0)), 0.0)

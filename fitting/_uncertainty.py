@@ -75,7 +75,7 @@ class Uncertainty:
             if len(comps) > _LISTED:      # (a free mesh: hundreds of components)
                 listed += f" and {len(comps) - _LISTED} more"
             out.append(f"the targets do not determine {what} (components "
-                       f"{listed}; sensitivity {s:.2g} < noise {self.threshold:.2g}); "
+                       f"{listed}; sensitivity {abs(s):.2g} < noise {self.threshold:.2g}); "
                        "their standard errors are reported as inf. Add views or light setups "
                        "that tell them apart, or hold some of them fixed")
         return out

@@ -161,6 +161,39 @@ def _torus_scene(mode, sigma=1.0, gamma=1e-2, size=32, samples=1, shading="goura
                                              samples=samples, candidates=K))
 
 
+def test_float32_and_float64_soft_renders_keep_the_same_faces():
+    """The coverage cutoff was the dtype's eps: with gamma 1e-4 the depth term gives a face of
+    coverage 1e-11 the whole colour of a pixel (of alpha ~ 0, or covered by a farther face),
+    so the float32 and float64 renders cut that band at 4 and 6 sqrt(sigma) and differed by up
+    to 0.98."""
+    s64 = _torus_scene("soft", sigma=1.0, gamma=1e-4, size=48)
+    s32 = jax.tree_util.tree_map(
+        lambda x: x.astype(jnp.float32)
+        if eqx.is_array(x) and jnp.issubdtype(x.dtype, jnp.floating) else x, s64)
+    a = np.asarray(dl.render(s64))
+    b = np.asarray(dl.render(s32), np.float64)
+    assert np.abs(a - b).max() < 1e-4
+    halo = (a[..., 3] < 1e-6) & np.any(np.abs(a[..., :3] - [0.2, 0.3, 0.4]) > 1e-3, axis=-1)
+    assert halo.sum() > 20          # (the band the cutoff bounds is there, in both)
+
+
+def test_soft_sigma_and_gamma_zero_are_the_hard_limit():
+    """0 is accepted; safe_divide's fallback made every coverage sigmoid(0) = 1/2 (alpha 0.75
+    where a pixel saw two faces) and gamma 0 dropped the depth order."""
+    hard = np.asarray(dl.render(_torus_scene("hard", shading="phong")))
+    for sigma, gamma in [(0.0, 0.0), (0.0, 1e-300), (1e-300, 0.0)]:
+        s = _torus_scene("soft", sigma=sigma, gamma=gamma, shading="phong")
+        img = np.asarray(dl.render(s))
+        # (a few pixels where two faces' interpolated colours meet differ by 3e-4)
+        np.testing.assert_allclose(img, hard, atol=1e-3)
+        assert np.mean(np.abs(img - hard) < 1e-12) > 0.99
+
+        def loss(p, s=s):
+            li = eqx.tree_at(lambda li: li.position, s.lights[0], p)
+            return jnp.sum(dl.render(eqx.tree_at(lambda s: s.lights[0], s, li)))
+        assert np.all(np.isfinite(np.asarray(jax.grad(loss)(s.lights[0].position))))
+
+
 def test_soft_weights_sum_to_one_and_coverage_in_unit_interval():
     for sigma, gamma in [(1e2, 1.0), (1.0, 1e-2), (1e-8, 1e-8)]:   # largest plan first
         fr = dl.rasterize(_torus_scene("soft", sigma, gamma))
