@@ -20,7 +20,7 @@ import numpy as np
 
 from ._params import concrete_value
 
-__all__ = ["capacity", "select", "scatter", "materialize", "materialize_index"]
+__all__ = ["capacity", "select", "first_true", "scatter", "materialize", "materialize_index"]
 
 _CACHE: dict = {}
 _CACHE_SIZE = 128
@@ -59,8 +59,26 @@ def select(face_flat, n: int | None):
     filled = face_flat >= 0
     if n is None or n >= total:       # every slot, in order (slot i is sample i // K)
         return jnp.arange(total, dtype=jnp.int32), filled
-    idx = jnp.nonzero(filled, size=n, fill_value=total)[0].astype(jnp.int32)
+    idx = first_true(filled, n)
     return idx, idx < total
+
+
+def first_true(mask, n: int):
+    """The indices of the first `n` True entries of the 1-D `mask`, in order, padded with
+    `mask.size`: `jnp.nonzero(mask, size=n, fill_value=mask.size)[0]` as int32.
+
+    `jnp.nonzero` is a cumulative sum, which XLA:CPU runs as a reduce-window; here the count
+    is a log-depth `associative_scan` and each True entry's index lands in the slot of its
+    count by a scatter-min over sorted keys (the min picks the True entry among the False ones
+    that share its count). 524,288 entries, 262,144 slots: 8.7 -> 3.3 ms (in one process); soft
+    Phong forward of torus-256 under `jit` with `plan_for_jit`: 42.8-54.7 -> 38.7-50.0 ms, user
+    CPU 86-100 -> 74-89 ms (three alternating runs)."""
+    total = mask.shape[0]
+    count = jax.lax.associative_scan(jnp.add, mask.astype(jnp.int32))
+    index = jnp.where(mask, jnp.arange(total, dtype=jnp.int32), total)
+    out = jnp.full((n + 1,), total, jnp.int32).at[count].min(index, mode="drop",
+                                                            indices_are_sorted=True)
+    return out[1:]
 
 
 def scatter(values, idx, total: int, fill=0.0):
