@@ -265,7 +265,7 @@ def shade_channels(effects: ShadeEffects, positions: Float[Array, "... 3"],
     shape = jnp.broadcast_shapes(*(jnp.shape(c) for c in (*V, *n, alpha)),
                                  *(jnp.shape(c) for c in rgb))
     out = [jnp.broadcast_to(clamp01(jnp.asarray(c, dtype)), shape) for c in rgb]
-    out.append(jnp.broadcast_to(alpha, shape))
+    out.append(clamp01(jnp.broadcast_to(alpha, shape)))       # (GL clamps alpha too)
     return tuple(out)
 
 

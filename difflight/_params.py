@@ -74,6 +74,7 @@ def _scalar(x):
 _color = _vec(4, "a colour (RGBA)")
 _pos4 = _vec(4, "a light position (x, y, z, w)")
 _dir3 = _vec(3, "a direction (x, y, z)")
+_xyz = _vec(3, "this constructor's position or direction (x, y, z; it adds GL's w)")
 
 
 def _check(cls: str, field: str, value, lo: float, hi: float, also: tuple[float, ...] = (),
@@ -181,13 +182,13 @@ class Light(eqx.Module):
     @classmethod
     def directional(cls, direction: ArrayLike, **kwargs) -> Light:
         """A directional light shining *from* `direction` (GL position (x, y, z, 0))."""
-        d = _as_float(direction)
+        d = _xyz(direction)
         return cls(position=jnp.concatenate([d, jnp.zeros_like(d[..., :1])], axis=-1), **kwargs)
 
     @classmethod
     def point(cls, position: ArrayLike, **kwargs) -> Light:
         """A positional, omnidirectional light at `position` (GL position (x, y, z, 1))."""
-        p = _as_float(position)
+        p = _xyz(position)
         return cls(position=jnp.concatenate([p, jnp.ones_like(p[..., :1])], axis=-1), **kwargs)
 
     @classmethod
@@ -195,7 +196,7 @@ class Light(eqx.Module):
              exponent: ArrayLike = 0.0, **kwargs) -> Light:
         """A spot light at `position` pointing along `direction`, cone half-angle `cutoff`
         degrees."""
-        p = _as_float(position)
+        p = _xyz(position)
         return cls(position=jnp.concatenate([p, jnp.ones_like(p[..., :1])], axis=-1),
                    spot_direction=direction, spot_cutoff=cutoff, spot_exponent=exponent, **kwargs)
 

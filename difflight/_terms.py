@@ -24,6 +24,7 @@ from collections.abc import Sequence
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._effects import ShadeEffects
@@ -112,10 +113,20 @@ def light_terms_at(effects: ShadeEffects, positions: Float[Array, "... 3"],
     if amb is None and dif is None and not xs:
         amb = [zero] * 3          # nothing lights the points (emission only): keep N known
     log_x, ok = safe_log_base(jnp.concatenate(xs), dtype) if xs else (None, None)
-    spec_gain = tuple(jnp.concatenate(gains, axis=1)) if gains else None
-    return LightTerms(ambient=None if amb is None else tuple(amb),
-                      diffuse=None if dif is None else tuple(dif),
+    spec_gain = tuple(_bounded(g) for g in jnp.concatenate(gains, axis=1)) if gains else None
+    return LightTerms(ambient=None if amb is None else tuple(_bounded(a) for a in amb),
+                      diffuse=None if dif is None else tuple(_bounded(d) for d in dif),
                       spec_log=log_x, spec_ok=ok, spec_gain=spec_gain)
+
+
+def _bounded(x):
+    """`x` clipped to +-sqrt(max) of its dtype. GL's zero attenuation (an infinitely bright
+    light: `_lighting.light_terms` takes 1/tiny) times a light colour overflowed to inf here,
+    and `apply_material`'s `inf * 0` (no highlight, or a zero material colour) made the colour
+    NaN where `shade_points` (which multiplies in another order) gives 1. Any bound far above
+    1 saturates GL's clamp alike (short of a highlight factor below 1/sqrt(max))."""
+    b = float(np.sqrt(jnp.finfo(x.dtype).max))
+    return jnp.clip(x, -b, b)
 
 
 def apply_material(effects: ShadeEffects, terms: LightTerms, material: Material,
@@ -150,5 +161,5 @@ def apply_material(effects: ShadeEffects, terms: LightTerms, material: Material,
         if spec is not None:
             total = total + m.specular[..., c] * spec[c]
         rgb.append(clamp01(total))
-    rgb.append(jnp.broadcast_to(m.diffuse[..., 3], (N,)))
+    rgb.append(clamp01(jnp.broadcast_to(m.diffuse[..., 3], (N,))))   # (GL clamps alpha too)
     return jnp.stack(rgb, axis=-1)

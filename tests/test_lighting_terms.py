@@ -378,3 +378,48 @@ def test_traced_structure_values_fall_back_to_the_general_form():
     # ... and the concrete calls really were specialised differently.
     assert dl.shade_effects(*scene(jnp.asarray(0.0), jnp.asarray(180.0), jnp.asarray(BLACK)),
                             dl.LightModel()).lights[0].kind == "directional"
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_zero_attenuation_on_the_terms_path_saturates_without_nan(dtype):
+    """GL's k_c = k_l = k_q = 0 (an infinitely bright light): the terms path's gain (1/tiny
+    times the light's specular 4) overflowed to inf, and inf * 0 (no highlight where n.H < 0)
+    made the colour NaN where shade_points gives 1 (and Mesa)."""
+    from difflight._terms import apply_material, light_terms_at
+    P = jnp.zeros((2, 3), dtype)
+    N = jnp.asarray([[0.0, 0.0, 1.0], [0.6, 0.0, -0.8]], dtype)    # second: n.L > 0, n.H < 0
+    m = dl.Material(ambient=BLACK, diffuse=(0.5, 0.5, 0.5, 1.0), specular=(0.5, 0.5, 0.5, 1.0),
+                    shininess=128.0)
+    li = dl.Light(position=(1.0, 0.0, 0.05, 1.0), diffuse=(4, 4, 4, 1), specular=(4, 4, 4, 1),
+                  constant_attenuation=0.0)
+    eff = dl.shade_effects(m, [li], NO_AMBIENT)
+    want = np.asarray(dl.shade_points(P, N, m, [li], NO_AMBIENT))
+    np.testing.assert_array_equal(want, 1.0)
+
+    def terms_path(m):
+        return apply_material(eff, light_terms_at(eff, P, N, [li], NO_AMBIENT), m)
+    np.testing.assert_array_equal(np.asarray(terms_path(m)), want)
+    g = jax.grad(lambda d: jnp.sum(terms_path(dl.Material(
+        ambient=BLACK, diffuse=d, specular=(0.5, 0.5, 0.5, 1.0), shininess=128.0))))(
+        jnp.asarray([0.5, 0.5, 0.5, 1.0], dtype))
+    assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_the_lit_alpha_is_clamped_like_every_channel():
+    """GL clamps the lit colour's alpha (the material diffuse's) to [0, 1] as Mesa does."""
+    from difflight._terms import apply_material, light_terms_at
+    for a, want in ((-0.4, 0.0), (1.6, 1.0), (0.3, 0.3)):
+        m = dl.Material(diffuse=(0.5, 0.5, 0.5, a))
+        li = [dl.Light.light0()]
+        got = shade1(m, li)
+        np.testing.assert_allclose(got[3], want, atol=1e-7)
+        eff = dl.shade_effects(m, li, NO_AMBIENT)
+        t = light_terms_at(eff, jnp.zeros((1, 3)), jnp.asarray([UP]), li, NO_AMBIENT)
+        np.testing.assert_allclose(np.asarray(apply_material(eff, t, m))[0, 3], want, atol=1e-7)
+
+
+def test_light_constructors_name_their_three_components():
+    for make in (dl.Light.point, dl.Light.directional,
+                 lambda p: dl.Light.spot(p, (0.0, 0.0, -1.0), 30.0)):
+        with pytest.raises(ValueError, match="must have 3 components"):
+            make((1.0, 2.0, 3.0, 1.0))
