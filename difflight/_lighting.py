@@ -80,7 +80,10 @@ def _spot_factor(light: Light, L: Vec3, softness: float) -> Array:
     # cos(90 deg) is 6e-17 in floating point; GL's cone of 90 degrees includes cos_a = 0.
     cut = light.spot_cutoff
     omni = cut == 180
-    cos_cut = jnp.where(omni, -2.0, jnp.where(cut == 90, 0.0, jnp.cos(jnp.deg2rad(cut))))
+    c = jnp.cos(jnp.deg2rad(cut))
+    # (exactly 0 at 90, with cos's derivative: a constant 0 there stopped a cutoff fit
+    # started at 90, the top of its range)
+    cos_cut = jnp.where(omni, -2.0, jnp.where(cut == 90, c - jax.lax.stop_gradient(c), c))
     exponent = jnp.where(omni, 0.0, light.spot_exponent)
     inner = safe_pow(positive_part(cos_a), exponent)
     if softness > 0:

@@ -50,12 +50,15 @@ def tiny(dtype) -> float:
 
 
 def soft_width(x: ArrayLike, dtype) -> Array:
-    """A soft raster's sigma or gamma as a divisor: `x` floored at `sqrt(tiny)` of `dtype`.
+    """A soft raster's sigma or gamma as a divisor: `x` floored at float32's `sqrt(tiny)`
+    (1e-19) in every dtype.
 
-    0 is the hard limit, which a width of `sqrt(tiny)` (1e-19 in float32) already renders
-    exactly (safe_divide's fallback 0 made every coverage sigmoid(0) = 1/2 and dropped the
-    depth term); the floor keeps `d^2 / width` and `1 / width` finite for any image size."""
-    return jnp.maximum(jnp.asarray(x, dtype), float(np.sqrt(jnp.finfo(dtype).tiny)))
+    0 is the hard limit, which a width of 1e-19 already renders exactly (safe_divide's
+    fallback 0 made every coverage sigmoid(0) = 1/2 and dropped the depth term); the floor
+    keeps `d^2 / width` and `1 / width` finite in the candidates' float32 selection keys for
+    any image size (float64's own sqrt(tiny), 1e-154, made them inf, so every face tied and
+    the draw order picked the candidates: 0.96 off at gamma 0)."""
+    return jnp.maximum(jnp.asarray(x, dtype), float(np.sqrt(jnp.finfo(jnp.float32).tiny)))
 
 
 def eps(dtype) -> float:

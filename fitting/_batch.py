@@ -184,6 +184,8 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
     **Returns:** a `BatchFitResult`.
     """
     max_steps = check_options(max_steps, rms_tol, noise)
+    if warm_start not in (True, False, "linear", "grid"):
+        raise ValueError(f"warm_start = {warm_start!r}; use True, 'linear' or False")
     items = _targets_list(targets)
     B = len(items)
     if B == 0:
@@ -198,12 +200,25 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
     masks_l = [None] * B if masks is None else list(masks)
     # a number weights every item alike, as in `fit`
     weights_l = ([None] * B if weights is None else [weights] * B
-                 if isinstance(weights, numbers.Real) else list(weights))
+                 if isinstance(weights, numbers.Real) or np.ndim(weights) == 0
+                 else list(weights))
     if len(masks_l) != B or len(weights_l) != B:
         raise ValueError("fit_batch: give one mask and one weight entry per item")
-    if devices is not None and len(list(devices)) == 0:
-        raise ValueError("fit_batch: devices is empty; give at least one device, or None "
-                         "for all local devices")
+    if devices is not None:
+        if isinstance(devices, jax.Device):
+            devices = [devices]
+        try:
+            devices = list(devices)       # (an iterator was consumed by a length check)
+        except TypeError:
+            raise ValueError(f"fit_batch: devices is a {type(devices).__name__}; give a list "
+                             "of jax devices, or None for all local devices") from None
+        if not devices:
+            raise ValueError("fit_batch: devices is empty; give at least one device, or None "
+                             "for all local devices")
+        if not all(isinstance(d, jax.Device) for d in devices) or len(set(devices)) < len(
+                devices):
+            raise ValueError("fit_batch: devices must be distinct jax devices (e.g. "
+                             "jax.local_devices()[:2]), or None for all local devices")
 
     problems = []
     for b in range(B):

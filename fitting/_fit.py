@@ -334,8 +334,16 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
         elif callable(v) and not hasattr(v, "objects"):
             vs, fn = v(scene), v
         else:
+            if not hasattr(v, "objects"):
+                raise ValueError(f"views[{t}] is a {type(v).__name__}; give a Scene, a function "
+                                 "of the scene, or None")
             vs, fn = v, None
-            _check_same(params, F.parse_free(vs, list(paths)), t)
+            try:
+                other = F.parse_free(vs, list(paths))
+            except ValueError as e:   # (it blamed "the scene", which has the path)
+                raise ValueError(f"views[{t}] does not have the free parameters the scene has "
+                                 f"({e})") from None
+            _check_same(params, other, t)
             vs = F.set_values(vs, params, [jnp.asarray(x, dtype) for x in x0])
         img = _image_array(tgt, dtype, f"targets[{t}]" if T > 1 else "target")
         if img.shape[:2] != (vs.height, vs.width):
@@ -345,6 +353,10 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
         w = _weight_array(masks_l[t], weights_l[t], img.shape[:2], len(ch), t)
         m += int(np.count_nonzero(np.broadcast_to(w, img.shape[:2] + (len(ch),))))
         if reuse is not None:
+            if len(reuse.structure.effects) != T:
+                raise ValueError(f"{T} targets where the first item has "
+                                 f"{len(reuse.structure.effects)}; every item needs as many "
+                                 "targets (views)")
             effects.append(reuse.structure.effects[t])
             frags.append(reuse.data["frags"][t])
             if terms:

@@ -76,8 +76,9 @@ class Uncertainty:
                 listed += f" and {len(comps) - _LISTED} more"
             out.append(f"the targets do not determine {what} (components "
                        f"{listed}; sensitivity {abs(s):.2g} < noise {self.threshold:.2g}); "
-                       "their standard errors are reported as inf. Add views or light setups "
-                       "that tell them apart, or hold some of them fixed")
+                       "their standard errors are reported as inf. Add targets that tell them "
+                       "apart (another light setup: another camera does not separate a "
+                       "light's colour from a material's), or hold some of them fixed")
         return out
 
 

@@ -108,3 +108,36 @@ def test_items_of_different_geometry_are_refused_with_a_clear_error():
     tgts = [np.asarray(dl.render(sphere_scene(PLASTIC)))] * 2
     with pytest.raises(ValueError, match="item 1's visibility .* differs in size"):
         fitting.fit_batch([sphere_scene(WRONG), small], tgts, warm_start=False)
+
+
+def test_bad_batch_arguments_get_one_line_errors_and_iterators_work():
+    be = points_backend()
+    z = np.asarray(be.render(sphere_scene(PLASTIC)))[..., :3]
+    kw = dict(backend=be, warm_start=False, max_steps=3)
+    # items with other numbers of targets: an IndexError from the shared item's lists
+    with pytest.raises(ValueError, match="item 1: 2 targets where the first item has 1"):
+        fitting.fit_batch(sphere_scene(WRONG), [z, [z, z]], **kw)
+    # fit refuses a misspelt warm start; fit_batch ran a linear one
+    with pytest.raises(ValueError, match="warm_start = 'grd'"):
+        fitting.fit_batch(sphere_scene(WRONG), [z, z], backend=be, warm_start="grd")
+    import jax
+    # an iterator was consumed by the length check (ZeroDivisionError), one Device not iterable
+    for devices in (iter(jax.local_devices()), jax.local_devices()[0]):
+        r = fitting.fit_batch(sphere_scene(WRONG), [z, z], devices=devices, **kw)
+        assert len(r) == 2
+    with pytest.raises(ValueError, match="distinct jax devices"):
+        fitting.fit_batch(sphere_scene(WRONG), [z, z], devices=jax.local_devices() * 2, **kw)
+    # a 0-d weight array weights every item (a TypeError: iteration over a 0-d array)
+    r = fitting.fit_batch(sphere_scene(WRONG), [z, z], weights=np.array(2.0), **kw)
+    assert len(r) == 2
+
+
+def test_views_errors_name_the_view():
+    be = points_backend()
+    s = sphere_scene(WRONG)
+    z = np.asarray(be.render(sphere_scene(PLASTIC)))[..., :3]
+    dark = eqx.tree_at(lambda s: s.lights, s, [])
+    with pytest.raises(ValueError, match=r"views\[1\] does not have the free parameters"):
+        fitting.fit(s, [z, z], ["lights[0].diffuse"], views=[None, dark], backend=be)
+    with pytest.raises(ValueError, match=r"views\[1\] is a int"):
+        fitting.fit(s, [z, z], views=[None, 3], backend=be)

@@ -423,3 +423,24 @@ def test_light_constructors_name_their_three_components():
                  lambda p: dl.Light.spot(p, (0.0, 0.0, -1.0), 30.0)):
         with pytest.raises(ValueError, match="must have 3 components"):
             make((1.0, 2.0, 3.0, 1.0))
+
+
+def test_a_cutoff_of_90_has_the_soft_edges_derivative():
+    """cos(cutoff) was a constant 0 at exactly 90 (the top of a fitted cutoff's range), so its
+    derivative was 0 there and a cutoff fit started at 90 never moved."""
+    import equinox as eqx
+    pos = jnp.asarray([[0.0, 0.0, -1.0], [0.3, 0.0, -1.0]])
+    nrm = jnp.asarray([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    m = dl.Material(diffuse=(0.8, 0.8, 0.8, 1.0))
+
+    def colour(cut):
+        li = eqx.tree_at(lambda li: li.spot_cutoff,
+                         dl.Light.spot((0.0, 0.0, -0.5), (1.0, 0.0, 0.0), 45.0,
+                                       diffuse=WHITE), cut)
+        eff = dl.shade_effects([m], [li], dl.LightModel(), spot_softness=0.05)
+        return dl.shade(eff, pos, nrm, m, [li], dl.LightModel())[..., 0].sum()
+    c = jnp.asarray(90.0)
+    g = float(jax.grad(colour)(c))
+    fd = float((colour(c) - colour(c - 1e-5)) / 1e-5)         # from below: the range's inside
+    assert g > 0.05 and abs(g - fd) < 1e-4 * abs(fd) + 1e-7
+    np.testing.assert_allclose(g, float(jax.grad(colour)(jnp.asarray(90.0 - 1e-7))), rtol=1e-5)

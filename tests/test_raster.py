@@ -161,6 +161,29 @@ def _torus_scene(mode, sigma=1.0, gamma=1e-2, size=32, samples=1, shading="goura
                                              samples=samples, candidates=K))
 
 
+def test_float64_gamma_zero_keeps_the_depth_order():
+    """The floor of gamma was float64's sqrt(tiny), 1e-154: the float32 selection keys
+    (1 - z) / gamma became inf, every face tied and the draw order picked the candidates
+    (0.96 off at gamma 0, sphere in front of a torus)."""
+    def scene(gamma, dtype):
+        objs = [dl.Object(dl.uv_sphere(0.55, 8, 5), shading="phong",
+                          material=dl.Material(diffuse=(0.9, 0.1, 0.1, 1))),
+                dl.Object(dl.torus(0.9, 0.3, 10, 5), shading="gouraud")]
+        s = dl.Scene(objects=objs, lights=[dl.Light.point((1.5, -1.0, 2.5),
+                                                          diffuse=(1, 1, 1, 1))],
+                     camera=dl.Camera.look_at((0.3, -2.8, 1.9), fovy=50.0), width=16,
+                     height=16, background=(0.3, 0.2, 0.1, 0.0),
+                     raster=dl.RasterSettings(mode="soft", sigma=1.0, gamma=gamma,
+                                              candidates=8))
+        return jax.tree_util.tree_map(
+            lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, s)
+    ref = np.asarray(dl.render(scene(1e-30, jnp.float64)))
+    for dtype in (jnp.float64, jnp.float32):
+        for g in (1e-40, 0.0):
+            img = np.asarray(dl.render(scene(g, dtype)), np.float64)
+            assert np.abs(img - ref).max() < 1e-5, (dtype, g)
+
+
 def test_float32_and_float64_soft_renders_keep_the_same_faces():
     """The coverage cutoff was the dtype's eps: with gamma 1e-4 the depth term gives a face of
     coverage 1e-11 the whole colour of a pixel (of alpha ~ 0, or covered by a farther face),
