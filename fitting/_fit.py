@@ -707,6 +707,24 @@ def _weight_scale(problem: Problem) -> float:
     return float(np.sqrt(np.mean(w * w))) if w.size else 1.0
 
 
+def _frozen_note(param_history: np.ndarray) -> str:
+    """What to add to the max_steps message when the last 3 or more steps left the parameters
+    exactly where they were. LM and Dogleg test convergence on accepted steps only (as
+    optimistix does): at an optimum that roundoff cannot improve they reject every step until
+    max_steps (a noisy 32 x 32 target: steps 10-32 of one fit changed nothing), and the message
+    blamed the tolerances or the start."""
+    n = 0
+    for k in range(len(param_history) - 1, 0, -1):
+        if not np.array_equal(param_history[k], param_history[k - 1]):
+            break
+        n += 1
+    if n < 3:
+        return ""
+    return (f" (the parameters did not change in the last {n} steps: every step was rejected, "
+            "as at an optimum roundoff cannot improve; loosen rtol/atol to have it called "
+            "converged)")
+
+
 def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, noise,
                  compile_time: float, solve_time: float, warm_time: float, scene,
                  views, compressed: bool = False) -> FitResult:
@@ -739,6 +757,8 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
     if success and rms_tol is not None and not rms <= rms_tol:
         name, success = "target_not_reached", False
         message = extra_message(name) + f" (RMS {rms:.3g} > rms_tol {rms_tol:.3g})"
+    if name == "max_steps":
+        message += _frozen_note(np.asarray(out["param_history"])[:steps])
     warnings: list[str] = []
     if "R" in out:
         intervals = {}

@@ -430,3 +430,18 @@ def test_every_result_code_has_a_short_one_line_message():
         assert "\n" not in msg and 0 < len(msg) < 240, (name, msg)
         assert "bug" not in msg
     assert result_name(int(optx.RESULTS._name_to_item["singular"]._value)) == "singular"
+
+
+def test_max_steps_at_a_frozen_optimum_says_so():
+    """LM tests convergence on accepted steps only (as optimistix does): at an optimum that
+    roundoff cannot improve it rejects every step until max_steps, and the message blamed the
+    tolerances or the start. (Whether a given fit idles so depends on roundoff: a noisy 32 x 32
+    target did for 23 steps in one process and not under pytest, so the note is tested on
+    parameter histories.)"""
+    from fitting._fit import _frozen_note
+    moving = np.cumsum(np.ones((6, 2)), axis=0)
+    assert _frozen_note(moving) == ""
+    idle = np.concatenate([moving, np.repeat(moving[-1:], 3, axis=0)])
+    note = _frozen_note(idle)
+    assert "did not change in the last 3 steps" in note and "\n" not in note
+    assert _frozen_note(idle[:-1]) == ""
