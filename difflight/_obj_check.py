@@ -41,7 +41,7 @@ def check_obj(path: str) -> None:
     with open(path, encoding="utf-8", errors="replace") as fh:
         text = fh.read().replace("\\\n", " ")        # (a trailing backslash continues a line)
     for number, line in enumerate(text.splitlines(), 1):
-        parts = line.split()
+        parts = line.split("#", 1)[0].split()   # (trimesh then refuses one after a face)
         if not parts:
             continue
         if parts[0] == "v" and len(parts) >= 4:
