@@ -183,9 +183,7 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
 
     **Returns:** a `BatchFitResult`.
     """
-    max_steps = check_options(max_steps, rms_tol, noise)
-    if warm_start not in (True, False, "linear", "grid"):
-        raise ValueError(f"warm_start = {warm_start!r}; use True, 'linear' or False")
+    max_steps = check_options(max_steps, rms_tol, noise, warm_start)
     items = _targets_list(targets)
     B = len(items)
     if B == 0:

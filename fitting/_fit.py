@@ -455,9 +455,11 @@ def solver_dtype(scene_dtype):
 MAX_STEPS = 1_000_000
 
 
-def check_options(max_steps, rms_tol, noise) -> int:
-    """`max_steps` as an int, after checking it and `rms_tol`, `noise` (ValueError naming the
-    argument; NumPy scalars are numbers too)."""
+def check_options(max_steps, rms_tol, noise, warm_start=True) -> int:
+    """`max_steps` as an int, after checking it and `rms_tol`, `noise`, `warm_start`
+    (ValueError naming the argument; NumPy scalars are numbers too)."""
+    if warm_start not in (True, False, "linear", "grid"):
+        raise ValueError(f"warm_start = {warm_start!r}; use True, 'linear' or False")
     if (not isinstance(max_steps, numbers.Integral) or isinstance(max_steps, bool)
             or not 1 <= max_steps <= MAX_STEPS):
         raise ValueError(f"max_steps = {max_steps!r} must be a positive integer, at most "
@@ -892,9 +894,7 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
 
     **Returns:** a `FitResult`. A NaN/inf start value raises ValueError.
     """
-    max_steps = check_options(max_steps, rms_tol, noise)
-    if warm_start not in (True, False, "linear", "grid"):
-        raise ValueError(f"warm_start = {warm_start!r}; use True, 'linear' or False")
+    max_steps = check_options(max_steps, rms_tol, noise, warm_start)
     rtol, atol = default_tolerances(scene, rtol, atol)
     opt = make_solver(solver, rtol, atol, learning_rate)
     solver_name = solver if isinstance(solver, str) else type(solver).__name__

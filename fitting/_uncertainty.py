@@ -134,7 +134,8 @@ def analyse(R: np.ndarray, G: np.ndarray, scales: np.ndarray, rss: float, m: int
     threshold = noise_threshold(rss, m, n, noise)
     if threshold == 0.0:
         threshold = 1e-12 * (s[0] if s.size else 1.0)
-    s_eff = np.maximum(s, _NULL_RTOL * (s[0] if s.size else 1.0))
+    null = _NULL_RTOL * (s[0] if s.size else 1.0)
+    s_eff = np.maximum(s, null)
     s_eff = np.where(s_eff > 0, s_eff, 1.0)
     # (share * threshold / s)^2 per direction and coordinate: summed over the directions, the
     # coordinate's squared standard error in scale units at the threshold's noise
@@ -154,7 +155,7 @@ def analyse(R: np.ndarray, G: np.ndarray, scales: np.ndarray, rss: float, m: int
         combos.append((fields, comps, float(s[i]), v))
     # the marginal errors over every direction but the exact nulls, where only undetermined
     # coordinates (infinite anyway) have a share beyond rounding
-    det = s > _NULL_RTOL * (s[0] if s.size else 1.0)
+    det = s > null
     Vd = Vt[det]
     if np.isfinite(sigma):
         # cov of the scaled coordinates u = delta / scales: sigma^2 V diag(1/s^2) V^T

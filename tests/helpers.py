@@ -237,6 +237,13 @@ def light_model_dict(lm: dl.LightModel) -> dict:
     return dict(ambient=_np(lm.ambient), local_viewer=lm.local_viewer, two_side=lm.two_side)
 
 
+def cast_floats(tree, dtype):
+    """Every floating-point array leaf of `tree` in `dtype`."""
+    import equinox as eqx
+    return jax.tree_util.tree_map(
+        lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, tree)
+
+
 def round_to_float32(tree):
     """Every float leaf rounded to float32 and back to float64 (what GL receives)."""
     return jax.tree_util.tree_map(

@@ -11,6 +11,7 @@ import numpy as np
 import optimistix as optx
 import pytest
 from fit_scenes import PLASTIC, WRONG, material_rel_error, sphere_scene, with_material
+from helpers import cast_floats
 
 import difflight as dl
 import fitting
@@ -100,10 +101,8 @@ def test_a_free_light_leaves_the_terms_path():
 
 
 def _float32(tree):
-    import jax
     import jax.numpy as jnp
-    return jax.tree_util.tree_map(
-        lambda x: x.astype(jnp.float32) if eqx.is_inexact_array(x) else x, tree)
+    return cast_floats(tree, jnp.float32)
 
 
 def test_default_tolerances_follow_the_dtype():

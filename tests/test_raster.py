@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import cast_floats
 
 import difflight as dl
 
@@ -175,8 +176,7 @@ def test_float64_gamma_zero_keeps_the_depth_order():
                      height=16, background=(0.3, 0.2, 0.1, 0.0),
                      raster=dl.RasterSettings(mode="soft", sigma=1.0, gamma=gamma,
                                               candidates=8))
-        return jax.tree_util.tree_map(
-            lambda x: x.astype(dtype) if eqx.is_inexact_array(x) else x, s)
+        return cast_floats(s, dtype)
     ref = np.asarray(dl.render(scene(1e-30, jnp.float64)))
     for dtype in (jnp.float64, jnp.float32):
         for g in (1e-40, 0.0):
@@ -190,9 +190,7 @@ def test_float32_and_float64_soft_renders_keep_the_same_faces():
     so the float32 and float64 renders cut that band at 4 and 6 sqrt(sigma) and differed by up
     to 0.98."""
     s64 = _torus_scene("soft", sigma=1.0, gamma=1e-4, size=48)
-    s32 = jax.tree_util.tree_map(
-        lambda x: x.astype(jnp.float32)
-        if eqx.is_array(x) and jnp.issubdtype(x.dtype, jnp.floating) else x, s64)
+    s32 = cast_floats(s64, jnp.float32)
     a = np.asarray(dl.render(s64))
     b = np.asarray(dl.render(s32), np.float64)
     assert np.abs(a - b).max() < 1e-4
