@@ -520,6 +520,19 @@ def residual_blocks(st: Structure, data: dict, values: list) -> list:
     return [r.astype(st.solver_dtype) for r in out]    # (a float32 scene with x64 on)
 
 
+def residual_row_weights(st: Structure, data: dict):
+    """The weight of each row of `model_residual`, in its order."""
+    out = []
+    for t in range(len(st.effects)):
+        if "terms" in data and "live" in data:
+            w_rows = data["live_rows"][t][1]
+            out.extend(w_rows[c] for c in range(len(st.channels[t])))
+        else:
+            tgt = data["targets"][t]
+            out.append(jnp.broadcast_to(data["weights"][t], tgt.shape).reshape(-1))
+    return jnp.concatenate(out).astype(st.solver_dtype)
+
+
 def dead_rss(data: dict, dtype):
     """The sum of squares of the residual rows the live rows leave out (constant in the
     material, computed in `prepare`; 0 without the terms path)."""
@@ -651,6 +664,8 @@ def solve_core(st: Structure, cfg: Config, solver, data: dict, z0):
         live = jnp.any(J[: r.shape[0]] != 0, axis=1)
         out["m_live"] = jnp.sum(live)
         out["rss_live"] = jnp.sum(jnp.where(live, r * r, 0.0))
+        w = residual_row_weights(st, data)
+        out["w2_live"] = jnp.sum(jnp.where(live, w * w, 0.0))
         out["G"] = jax.jacfwd(lambda d: _flat(F.local_to_scene(st.params, x, d)))(zero)
     return out
 
@@ -699,10 +714,16 @@ def _block(tree):
     return jax.tree_util.tree_map(lambda a: np.asarray(a), jax.block_until_ready(tree))
 
 
-def _weight_scale(problem: Problem) -> float:
-    """The RMS of the non-zero residual weights (1 without weights): the factor from the
-    noise of a target's value to the noise of its weighted residual, so that scaling every
-    weight by c changes no verdict (before, weights 0.01 made ambient undetermined)."""
+def _weight_scale(problem: Problem, out: dict) -> float:
+    """The RMS weight of the informative residual rows (those some parameter moves; 1
+    without weights): the factor from the noise of a target's value to the noise of its
+    weighted residual, so that scaling every weight by c changes no verdict (before, weights
+    0.01 made ambient undetermined), and the weights of rows no parameter moves (background,
+    masked-out or saturated pixels) change none either (before, weighting the background 300x
+    did)."""
+    m_live = int(out.get("m_live", 0))
+    if m_live > 0 and "w2_live" in out:
+        return float(np.sqrt(float(out["w2_live"]) / m_live))
     ws = problem.data["weights"]
     w = np.concatenate([np.asarray(a, np.float64).reshape(-1) for a in ws])
     w = w[w > 0]
@@ -765,7 +786,7 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
     if "R" in out:
         intervals = {}
         # the noise is per unweighted residual: the Jacobian is of the weighted ones
-        noise = None if noise is None else noise * _weight_scale(problem)
+        noise = None if noise is None else noise * _weight_scale(problem, out)
         if softness > 0:      # a free cutoff's soft cone edge
             thr = noise_threshold(float(out["rss_live"]), int(out["m_live"]),
                                   int(np.asarray(out["R"]).shape[1]), noise)

@@ -339,6 +339,22 @@ def test_scaling_every_weight_changes_no_verdict(points_target):
             np.testing.assert_allclose(r.stderrs[k], v, rtol=1e-6, err_msg=k)
 
 
+def test_weights_of_rows_no_parameter_moves_change_no_verdict():
+    """The noise floor scales with the weights of the informative rows only. Before, it took
+    the RMS of every non-zero weight, so weighting the background (rows no material moves)
+    300x raised the floor ~200x and flagged determined parameters undetermined."""
+    t = np.asarray(dl.render(sphere_scene(PLASTIC)))
+    t = np.round(t * 255) / 255
+    covered = t[..., 3] > 0
+    assert 0.2 < covered.mean() < 0.8
+    base = fitting.fit(sphere_scene(WRONG), t, rms_tol=None)
+    w = np.where(covered, 1.0, 300.0)
+    r = fitting.fit(sphere_scene(WRONG), t, weights=w, rms_tol=None)
+    assert r.undetermined == base.undetermined == []
+    for k, v in base.stderrs.items():
+        np.testing.assert_allclose(r.stderrs[k], v, rtol=1e-6, err_msg=k)
+
+
 def test_value_takes_fits_shorthands(points_target):
     r = fitting.fit(sphere_scene(WRONG), points_target, free=["k_d", "light.diffuse"],
                     warm_start=False, max_steps=2, uncertainty=False, rms_tol=None,
