@@ -6,9 +6,10 @@ stored (XLA:CPU runs such a fused loop at a fraction of a nanosecond per face-sa
 materialised (pixels, M) array followed by `top_k` costs tens of nanoseconds per element).
 
 - hard: the nearest covering face. A sample centre is inside when every edge function is
-  positive, or zero on a *top* or *left* edge (GL's fill convention, y up: a top edge is
-  horizontal with the inside below it, a left edge has the inside on its right), so a centre
-  exactly on an edge shared by two triangles belongs to exactly one of them. Depth test
+  positive, or zero on a *bottom* or *left* edge (Mesa's rule: the top-left rule of its y-down
+  memory order; in GL's y-up window a bottom edge is horizontal with the inside above it, a
+  left edge has the inside on its right), so a centre exactly on an edge shared by two
+  triangles belongs to exactly one of them. Depth test
   GL_LESS on the window depth interpolated linearly in screen space, against the cleared
   depth 1; ties keep the earlier face (draw order). A sample exists only where `z_w >= 0`
   (the near plane clips per fragment).
@@ -28,6 +29,7 @@ import jax.numpy as jnp
 
 from ._binning import RasterPlan, tile_side
 from ._numerics import safe_divide, soft_width
+from ._window import signed_area2
 
 __all__ = ["edge_table", "n_candidates", "tile_candidates", "PACKED_TABLE"]
 
@@ -41,11 +43,16 @@ def edge_table(fs, along: bool = False):
 
     Each edge's coefficients are computed from its endpoints in a canonical order (lexicographic
     on (x, y)) and then negated as needed, so two triangles sharing an edge get exactly opposite
-    edge functions: a sample exactly on the edge has e == 0 in both and the top-left rule gives
-    it to exactly one of them.
+    edge functions: a sample exactly on the edge has e == 0 in both and the fill rule gives it
+    to exactly one of them. The corners themselves are taken in that order too (the table's
+    edge i is opposite canonical corner i), so the depth sum and 1/|A| do not depend on where
+    the face's list starts or on its winding: a triangle listed twice, once reversed (a
+    "double-sided" export), ties exactly and the earlier copy wins, as draw order says. Before,
+    the reversed copy won a quarter of the pixels by rounding (Mesa: 3 %).
     """
-    x, y = fs["x"], fs["y"]
-    s = jnp.where(fs["area"] > 0, 1.0, -1.0)
+    x, y, z = _canonical_corners(fs["x"], fs["y"], fs["z"])
+    # the orientation of the canonical order: the face's, times the permutation's parity
+    s = jnp.where(fs["area"] > 0, 1.0, -1.0) * _parity(fs["x"], fs["y"])
     cols, tcols = [], []
     for i in range(3):
         px, py = x[(i + 1) % 3], y[(i + 1) % 3]
@@ -59,18 +66,47 @@ def edge_table(fs, along: bool = False):
         c = (by - ay) * ax - (bx - ax) * ay
         sign = jnp.where(swap, -1.0, 1.0) * s
         a, b, c = a * sign, b * sign, c * sign
-        # direction of the edge walked counter-clockwise (inside on the left)
+        # direction of the edge walked counter-clockwise (inside on the left). The fill rule
+        # is Mesa's (gallium's top-left rule in y-down memory order): a left edge (inside on
+        # its right) or, in GL's y-up window, a *bottom* edge (horizontal, inside above)
         dx, dy = (qx - px) * s, (qy - py) * s
-        top_left = (dy < 0) | ((dy == 0) & (dx < 0))
+        top_left = (dy < 0) | ((dy == 0) & (dx > 0))
         inv_len = safe_divide(1.0, jnp.sqrt(dx * dx + dy * dy))
         cols += [a, b, c, top_left.astype(a.dtype), inv_len]
         # t = (P - A).(B - A) / |B - A|^2
         ex, ey = bx - ax, by - ay
         il2 = inv_len * inv_len
         tcols += [ex * il2, ey * il2, -(ax * ex + ay * ey) * il2]
-    inv_area = safe_divide(1.0, jnp.abs(fs["area"]))
-    cols += [inv_area, fs["z"][0], fs["z"][1], fs["z"][2], fs["valid"].astype(inv_area.dtype)]
+    inv_area = safe_divide(1.0, jnp.abs(signed_area2(x[0], y[0], x[1], y[1], x[2], y[2])))
+    cols += [inv_area, z[0], z[1], z[2], fs["valid"].astype(inv_area.dtype)]
     return tuple(cols + tcols) if along else tuple(cols)   # 20 (29) arrays of shape (F,)
+
+
+def _before(x, y, i, j):
+    """Corner i comes before corner j: lexicographic on (x, y), ties by list position."""
+    return (x[i] < x[j]) | ((x[i] == x[j]) & ((y[i] < y[j]) | ((y[i] == y[j]) & (i < j))))
+
+
+def _ranks(x, y):
+    return [sum(_before(x, y, j, i).astype(jnp.int32) for j in range(3) if j != i)
+            for i in range(3)]
+
+
+def _canonical_corners(x, y, z):
+    """The three corners' x, y, z in the canonical (lexicographic) order."""
+    rank = _ranks(x, y)
+    out = []
+    for v in (x, y, z):
+        out.append([jnp.where(rank[0] == k, v[0], jnp.where(rank[1] == k, v[1], v[2]))
+                    for k in range(3)])
+    return out
+
+
+def _parity(x, y):
+    """+1 where the canonical order is an even permutation of the list's, -1 where odd."""
+    r0, r1, _ = _ranks(x, y)
+    even = ((r0 == 0) & (r1 == 1)) | ((r0 == 1) & (r1 == 2)) | ((r0 == 2) & (r1 == 0))
+    return jnp.where(even, 1.0, -1.0)
 
 
 PACKED_TABLE = True  # one row gather of the (F, 20) table per phase (bench_layout.py measured

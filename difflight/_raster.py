@@ -24,7 +24,7 @@ The data path (all in window coordinates of the *supersampled* raster, `WS = W *
    `jit`, from `RasterSettings` / a fallback.
 4. **Candidates (no gradient, `_candidates.py`).** A `jax.lax.scan` over rounds: round m
    evaluates face m of every tile on that tile's samples and updates per-sample running
-   results (hard: the nearest covering face by GL's top-left rule and GL_LESS, K = 1; soft:
+   results (hard: the nearest covering face by Mesa's fill rule and GL_LESS, K = 1; soft:
    the K best faces within `m` of the sample, by an estimate of their softmax logit). Tiles
    are sorted by face count so a round runs over only the tiles that have an m-th face.
    Memory is `samples x K`; there is no samples x faces array, and the work is

@@ -732,10 +732,11 @@ def _weight_scale(problem: Problem, out: dict) -> float:
 
 def _frozen_note(param_history: np.ndarray) -> str:
     """What to add to the max_steps message when the last 3 or more steps left the parameters
-    exactly where they were. LM and Dogleg test convergence on accepted steps only (as
-    optimistix does): at an optimum that roundoff cannot improve they reject every step until
-    max_steps (a noisy 32 x 32 target: steps 10-32 of one fit changed nothing), and the message
-    blamed the tolerances or the start."""
+    exactly where they were. LM and Dogleg (a trust region) and BFGS (a backtracking line
+    search) test convergence on accepted steps only, as optimistix does: at an optimum that
+    roundoff cannot improve they reject every step until max_steps (a noisy 32 x 32 target:
+    steps 10-32 of one LM fit changed nothing; a BFGS fit idled 33), and the message blamed
+    the tolerances or the start."""
     n = 0
     for k in range(len(param_history) - 1, 0, -1):
         if not np.array_equal(param_history[k], param_history[k - 1]):

@@ -38,6 +38,10 @@ renderer "llvmpipe (LLVM 15.0.6, 256 bits)"), seen with this harness:
     (n.L)^(n.L) instead of 1: n.L = 0.7071 -> 0.7826 (0.3 * att * 0.7826: kc=2 gave 0.11740,
     not 0.15; spot cutoff 45 gave 0.23480, not 0.3); n.L = 0.0995 -> 0.7948.
     Shininess 1e-6 already behaves per the spec (0.15000).
+    QUIRK 2 (two-sided lighting): a BACK material with shininess exactly 0 under a plain
+    directional light gets 0^0 = 1 only when the FRONT shininess is 0 too; with front
+    shininess 10 Mesa drops the back side's specular where its n.H < 0 (0.0235 where the
+    GL text gives 0.3243; seen in a fuzz run, no test relies on it).
   * n.L <= 0 kills the specular term (f_i gating) for every light kind and shininess:
     shininess 1, n.L < 0 with n.H = 0.634 -> 0.0; n.L = 0 exactly with n.H = 0.707 -> 0.0;
     n.L = 1e-3 -> 0.70746 (full highlight).

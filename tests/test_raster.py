@@ -50,10 +50,11 @@ def test_pixel_centres_on_a_shared_diagonal_are_covered_exactly_once():
     assert np.all(a[diag] + b[diag] == 1.0)
     np.testing.assert_array_equal(a + b, both)
     assert set(np.unique(a + b)) <= {0.0, 1.0}
-    # top-left rule: the left column (x = 0.5) and top row (y = n - 0.5) are inside,
-    # the right column and the bottom row (edges through centres too) are not.
-    assert both[:, 0][:-1].all() and both[0, :-1].all()
-    assert not both[:, -1].any() and not both[-1, :].any()
+    # Mesa's rule (top-left in its y-down memory order): the left column (x = 0.5) and the
+    # bottom row (window y = 0.5, the image's last row) are inside, the right column and the
+    # top row (edges through centres too) are not.
+    assert both[:, 0][1:].all() and both[-1, :-1].all()
+    assert not both[:, -1].any() and not both[0, :].any()
 
 
 def test_fan_around_a_pixel_centre_covers_it_once():
@@ -68,9 +69,32 @@ def test_fan_around_a_pixel_centre_covers_it_once():
         total += coverage(tri_scene(v, [(0, 1, 2)], 16, 16))
     assert set(np.unique(total)) <= {0.0, 1.0}
     assert total[16 - 1 - 8, 8] == 1.0       # the centre pixel (row from the top)
-    # the 7 x 7 centres of the square [5.5, 11.5]^2 minus its right column and bottom row
+    # the 7 x 7 centres of the square [5.5, 11.5]^2 minus its right column and top row
     assert total.sum() == 36
-    assert total[4:10, 5:11].all()
+    assert total[5:11, 5:11].all()
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_a_triangle_listed_twice_once_reversed_keeps_the_first_copy(dtype):
+    """Exported "double-sided" meshes list each triangle twice, the second time reversed. The
+    copies' depths must tie exactly, so draw order keeps the first. Before, the depth was
+    summed in each copy's own corner order and the reversed copy won 179 of 680 pixels by
+    rounding."""
+    m = dl.torus(1.0, 0.4, 16, 8, dtype=dtype)
+    f = np.asarray(m.faces)
+    mesh = dl.Mesh(m.vertices, np.concatenate([f, f[:, ::-1]]))
+    sc = dl.Scene(objects=[dl.Object(mesh, shading="flat")], lights=[dl.Light()],
+                  camera=dl.Camera.look_at((0.0, -3.0, 2.5)), width=40, height=40,
+                  light_model=dl.LightModel(two_side=True),
+                  raster=dl.RasterSettings(mode="hard"))
+    ids = np.asarray(dl.rasterize(sc).face[..., 0])
+    assert (ids >= 0).sum() > 400
+    assert not (ids >= f.shape[0]).any()
+    # and a rotation of a face's list (the same winding) changes nothing either
+    rot = dl.Mesh(m.vertices, np.concatenate([f, np.roll(f, 1, axis=1)]))
+    ids = np.asarray(dl.rasterize(eqx.tree_at(lambda s: s.objects[0].mesh, sc, rot))
+                     .face[..., 0])
+    assert not (ids >= f.shape[0]).any()
 
 
 def test_clockwise_triangle_and_culling():

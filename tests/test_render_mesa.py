@@ -27,7 +27,8 @@ def _osmesa():
 
 def _mesa(scene):
     """Mesa's frame of `scene`; all objects must share material and shading (merged in world
-    space into one mesh, drawn in order)."""
+    space into one mesh, drawn in order). Mesa's alpha is the material's diffuse alpha, which
+    `compare` takes as coverage: keep it 1."""
     objs = scene.objects
     o0 = objs[0]
     verts, faces, normals, base = [], [], [], 0
@@ -50,7 +51,8 @@ def _mesa(scene):
         shade_model="flat" if o0.shading == "flat" else "smooth",
         cull=None if r.cull == "none" else r.cull, front_face=r.front_face,
         background=tuple(np.asarray(scene.background)), lights_space="eye",
-        back_material=None if o0.back_material is None else material_dict(o0.back_material))
+        back_material=None if o0.back_material is None else material_dict(o0.back_material),
+        normalize=True)   # difflight renormalises; n @ inv(M) is not unit under a scale
 
 
 def _edges(mask):
@@ -175,3 +177,21 @@ def test_floor_through_the_near_plane_is_clipped_as_gl_clips_it():
     depth = -(eye @ np.asarray(cam.view)[:3, :3].T + np.asarray(cam.view)[:3, 3])[:, 2]
     assert np.any((depth > 0) & (depth < 0.5)) and np.all(depth > 0)
     compare(scene)
+
+
+def test_edges_through_pixel_centres_fill_the_pixels_mesa_fills():
+    """A square whose four edges run through pixel centres (window 4.5 .. 10.5): the same 36
+    pixels as Mesa, whose fill rule keeps the left and the bottom edge (y up). Before, the
+    top row was kept instead and the whole square sat a row higher."""
+    n = 16
+    q = np.array([[4.5, 4.5], [10.5, 4.5], [10.5, 10.5], [4.5, 10.5]]) / n * 2 - 1
+    mesh = dl.Mesh(np.concatenate([q, np.zeros((4, 1))], axis=1), np.array([[0, 1, 2],
+                                                                             [0, 2, 3]]))
+    obj = dl.Object(mesh, material=dl.Material(emission=(0.5, 0.5, 0.5, 1.0)), shading="flat")
+    scene = dl.Scene(objects=[obj], lights=(dl.Light(),),
+                     camera=dl.Camera(view=np.eye(4), projection=np.eye(4)), width=n, height=n,
+                     raster=dl.RasterSettings(mode="hard"))
+    ours = np.asarray(dl.rasterize(scene).face[..., 0]) >= 0
+    mesa = _mesa(scene)[..., 3] > 0.5
+    assert ours.sum() == 36
+    np.testing.assert_array_equal(ours, mesa)
