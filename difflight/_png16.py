@@ -98,7 +98,8 @@ def _unfilter(raw: np.ndarray, h: int, stride: int, bpp: int) -> np.ndarray:
 
 def decode_png16(data: bytes) -> np.ndarray:
     """Samples (H, W, C) of an 8- or 16-bit grey / grey+alpha / RGB / RGBA PNG, interlaced
-    (Adam7) or not: uint16 for 16 bits, uint8 for 8 (raises ValueError otherwise)."""
+    (Adam7) or not: uint16 for 16 bits, uint8 for 8 (raises ValueError otherwise). A grey or
+    RGB image's tRNS value becomes an alpha channel (C + 1 samples)."""
     hdr = png_header(data)
     if hdr is None:
         raise ValueError("not a PNG file")
@@ -132,5 +133,23 @@ def decode_png16(data: bytes) -> np.ndarray:
     if pos != raw.size:
         raise ValueError(f"corrupt PNG: {raw.size} bytes of pixel data for {w}x{h}x{c} samples")
     if depth == 8:
-        return out.reshape(h, w, c)
-    return out.reshape(h, w * c * 2).view(">u2").reshape(h, w, c).astype(np.uint16)
+        img = out.reshape(h, w, c)
+    else:
+        img = out.reshape(h, w * c * 2).view(">u2").reshape(h, w, c).astype(np.uint16)
+    return _with_trns(img, data, hdr["colour_type"])
+
+
+def _with_trns(img: np.ndarray, data: bytes, ctype: int) -> np.ndarray:
+    """Grey or RGB samples with a tRNS chunk (one grey or RGB value, 16 bits per sample, that
+    is transparent) get an alpha channel: 0 where the pixel is that value, full elsewhere.
+    Before, 16-bit images lost it: a target's masked-out background was fitted."""
+    if ctype not in (0, 2):
+        return img
+    trns = next((d for k, d in _chunks(data) if k == b"tRNS"), None)
+    n = 1 if ctype == 0 else 3
+    if trns is None or len(trns) < 2 * n:
+        return img
+    key = np.asarray(struct.unpack(f">{n}H", trns[:2 * n]), img.dtype)
+    opaque = np.iinfo(img.dtype).max
+    alpha = np.where(np.all(img == key, axis=-1), 0, opaque).astype(img.dtype)
+    return np.concatenate([img, alpha[..., None]], axis=-1)

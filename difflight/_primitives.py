@@ -25,6 +25,19 @@ def _check_count(name: str, value, minimum: int) -> int:
     return int(value)
 
 
+MAX_FACES = 1 << 25   # 33,554,432 triangles: about 0.9 GB of float32 vertices, normals, faces
+
+
+def _check_faces(count: int, name: str) -> None:
+    """Refuse a tessellation of more than MAX_FACES triangles before allocating it (a torus
+    of 10^9 segments gave NumPy's MemoryError traceback; an icosphere of 50 subdivisions ran
+    the machine out of memory). `name`: the count to blame."""
+    if count > MAX_FACES:
+        text = f"{count:,}" if count < 10 ** 15 else f"{float(count):.3g}"
+        raise ValueError(f"{name} too large: {text} triangles, more than difflight's limit of "
+                         f"{MAX_FACES:,}; give a smaller {name}")
+
+
 def _check_size(name: str, value) -> float:
     v = float(value)
     if not np.isfinite(v) or v <= 0:
@@ -69,6 +82,7 @@ def uv_sphere(radius: float = 1.0, n_lon: int = 32, n_lat: int = 16, *, dtype=No
     radius = _check_size("radius", radius)
     n_lon = _check_count("n_lon", n_lon, 3)
     n_lat = _check_count("n_lat", n_lat, 2)
+    _check_faces(2 * n_lon * (n_lat - 1), "n_lon" if n_lon >= n_lat else "n_lat")
     theta = np.pi * np.arange(1, n_lat) / n_lat           # polar angle of the inner rings
     phi = 2 * np.pi * np.arange(n_lon) / n_lon
     th, ph = np.meshgrid(theta, phi, indexing="ij")
@@ -104,6 +118,7 @@ def icosphere(radius: float = 1.0, subdivisions: int = 2, *, dtype=None) -> Mesh
     `10 * 4**subdivisions + 2` vertices, every vertex shared; exact normals `n = p / radius`."""
     radius = _check_size("radius", radius)
     subdivisions = _check_count("subdivisions", subdivisions, 0)
+    _check_faces(20 * 4 ** min(subdivisions, 64), "subdivisions")
     verts = _ICO_V / np.linalg.norm(_ICO_V, axis=1, keepdims=True)
     faces = _ICO_F
     for _ in range(subdivisions):
@@ -137,6 +152,7 @@ def torus(major_radius: float = 1.0, minor_radius: float = 0.4, n_major: int = 4
                          f">= {major_radius!r}")
     n_major = _check_count("n_major", n_major, 3)
     n_minor = _check_count("n_minor", n_minor, 3)
+    _check_faces(2 * n_major * n_minor, "n_major" if n_major >= n_minor else "n_minor")
     u = 2 * np.pi * np.arange(n_major) / n_major
     v = 2 * np.pi * np.arange(n_minor) / n_minor
     uu, vv = np.meshgrid(u, v, indexing="ij")
@@ -180,6 +196,7 @@ def plane(size: float = 2.0, n: int = 1, *, dtype=None) -> Mesh:
     (`(n+1)^2` vertices, `2 n^2` triangles, CCW seen from +z, normals +z)."""
     h = _check_size("size", size) / 2.0
     n = _check_count("n", n, 1)
+    _check_faces(2 * n * n, "n")
     t = np.linspace(-h, h, n + 1)
     x, y = np.meshgrid(t, t, indexing="ij")
     p = np.stack([x, y, np.zeros_like(x)], -1).reshape(-1, 3)
@@ -203,6 +220,7 @@ def cylinder(radius: float = 1.0, height: float = 2.0, n: int = 32, caps: bool =
     radius = _check_size("radius", radius)
     h = _check_size("height", height) / 2.0
     n = _check_count("n", n, 3)
+    _check_faces(4 * n, "n")
     phi = 2 * np.pi * np.arange(n) / n
     rim = np.stack([np.cos(phi), np.sin(phi), np.zeros(n)], -1)
     zs = np.array([-h, h])

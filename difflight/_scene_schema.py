@@ -149,8 +149,13 @@ def projection_matrix(v: Any, ctx: Ctx, aspect: float):
 
 def invertible(m: list[list[float]], ctx: Ctx):
     a = np.asarray(m, float)
-    if abs(np.linalg.det(a[:3, :3])) < 1e-12 * max(1.0, np.abs(a[:3, :3]).max() ** 3):
-        raise ctx.error("is singular (its upper 3x3 has determinant 0), so normals cannot be "
+    # relative to the matrix's own scale (an absolute determinant test refused a uniform
+    # scale of 5e-5, determinant 1.25e-13, as "determinant 0")
+    with np.errstate(all="ignore"):
+        sv = np.linalg.svd(a[:3, :3], compute_uv=False)
+    if not (np.isfinite(sv).all() and sv[0] > 0 and sv[-1] > 1e-12 * sv[0]):
+        raise ctx.error("is singular or nearly so (the singular values of its upper 3x3 are "
+                        f"{', '.join(f'{x:.3g}' for x in sv)}), so normals cannot be "
                         "transformed", "give an invertible matrix")
     return _as_float(m)
 

@@ -19,6 +19,7 @@ import io
 import json
 import os
 import sys
+import threading
 import time
 
 from difflight._cli_util import Parser, check_input_file, check_outputs
@@ -359,14 +360,22 @@ def _plot(path: str, result) -> None:
 
 
 def _run(args) -> int:
+    undo = note = None
     if args.demo is not None:
         from ._demo import prepare_demo
 
-        prepare_demo(args)
+        undo, note = prepare_demo(args)
     if not args.out:
         raise UserError("no --out given", key="--out",
                         fix="give --out FITTED.json (where the fitted scene is written)")
-    job = Job(args)
+    try:
+        job = Job(args)
+    except UserError:
+        if undo is not None:
+            undo()        # a bad option: the demo's copies go too (nothing left written)
+        raise
+    if note is not None:
+        print(note, file=sys.stderr)
 
     import numpy as np
 
@@ -383,10 +392,10 @@ def _run(args) -> int:
     progress = FitProgress(args.max_steps, label="compiling and warm start")
     try:
         if args.quiet:
-            result = _fit(fit, job, views, None)
+            result = _interruptible(lambda: _fit(fit, job, views, None))
         else:
             with progress:
-                result = _fit(fit, job, views, progress)
+                result = _interruptible(lambda: _fit(fit, job, views, progress))
     except ValueError as e:
         raise UserError(" ".join(str(e).split()), file=job.files[0].path) from None
     wall = time.perf_counter() - t0
@@ -443,6 +452,39 @@ def _run(args) -> int:
     return code
 
 
+_WORKERS: list[threading.Thread] = []
+
+
+def _interruptible(work):
+    """`work()` in a daemon thread while the main thread waits, so that Ctrl-C acts at once.
+    A fit is one XLA program: run in the main thread, the KeyboardInterrupt was raised only
+    when the whole solve had returned (a 40,000-step Adam fit ran on for 91 s). `main` then
+    ends the process without waiting for the abandoned thread; nothing is written before the
+    fit returns, so nothing is left half-written."""
+    box: dict = {}
+
+    def run():
+        try:
+            box["result"] = work()
+        except BaseException as e:   # re-raised in the main thread
+            box["error"] = e
+
+    t = threading.Thread(target=run, name="fit-material solve", daemon=True)
+    t.start()
+    try:
+        while t.is_alive():
+            t.join(0.1)
+    except KeyboardInterrupt:
+        from ._solve import ProgressHook
+
+        ProgressHook.end()          # the running program's progress calls now do nothing
+        _WORKERS.append(t)
+        raise
+    if "error" in box:
+        raise box["error"]
+    return box["result"]
+
+
 def _fit(fit, job, views, progress):
     a = job.args
     return fit(job.scene, job.targets if len(job.targets) > 1 else job.targets[0],
@@ -462,7 +504,14 @@ def main(argv: list[str] | None = None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    return exit_on_user_error(PROG, lambda: _run(args))
+    code = exit_on_user_error(PROG, lambda: _run(args))
+    if _WORKERS:
+        # interrupted mid-fit: XLA cannot stop the running program, and the interpreter's
+        # shutdown under it aborted ("terminate called without an active exception")
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -21,9 +21,9 @@ The example lives inside the package (`fitting/examples/`):
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
-import sys
 
 from difflight._errors import UserError
 
@@ -65,8 +65,11 @@ def _check_folder(folder: str, copies: dict) -> None:
                             file=dst, key="--demo", fix="move it away or give a new folder")
 
 
-def prepare_demo(args) -> None:
-    """Copy the example into `args.demo` and point the inputs and outputs of `args` there."""
+def prepare_demo(args):
+    """Copy the example into `args.demo` and point the inputs and outputs of `args` there.
+    Returns `(undo, note)`: `undo()` removes what the copy created (for the caller to call
+    when the other options turn out bad: nothing may be left written then), `note` the
+    "same as" line to print once they are good."""
     if args.inputs:
         raise UserError("--demo fits the bundled example and takes no scene or target",
                         key="--demo", fix="drop " + " ".join(args.inputs))
@@ -80,14 +83,27 @@ def prepare_demo(args) -> None:
                             file=path, fix="reinstall difflight")
     scene, target = os.path.join(folder, "scene.json"), os.path.join(folder, "target.png")
     _check_folder(folder, {scene: DEMO_SCENE, target: DEMO_TARGET})
+    marker = os.path.join(folder, MARKER)
+    new_folder = not os.path.isdir(folder)
+    new_files = [p for p in (scene, target, marker) if not os.path.exists(p)]
+
+    def undo():
+        for p in new_files:
+            with contextlib.suppress(OSError):
+                os.remove(p)
+        if new_folder:
+            with contextlib.suppress(OSError):
+                os.rmdir(folder)
+
     try:
         os.makedirs(folder, exist_ok=True)
         shutil.copyfile(DEMO_SCENE, scene)
         shutil.copyfile(DEMO_TARGET, target)
-        with open(os.path.join(folder, MARKER), "w") as f:
+        with open(marker, "w") as f:
             f.write("made by fit-material --demo: its files here are rewritten by the next "
                     "run\n")
     except OSError as e:
+        undo()
         raise UserError(f"cannot write the demo folder ({e.strerror})", file=folder,
                         fix="give a folder you can write to") from None
     args.inputs = [scene, target]
@@ -95,8 +111,9 @@ def prepare_demo(args) -> None:
         if getattr(args, opt) is None:
             setattr(args, opt, os.path.join(folder, name))
     outs = " ".join(f"--{opt} {getattr(args, opt)}" for opt in DEMO_OUTPUTS)
-    print(f"demo: fitting the bundled example, the same as:\n  fit-material {scene} {target} "
-          f"{outs}{_other_options(args)}", file=sys.stderr)
+    note = (f"demo: fitting the bundled example, the same as:\n  fit-material {scene} {target} "
+            f"{outs}{_other_options(args)}")
+    return undo, note
 
 
 def _other_options(args) -> str:

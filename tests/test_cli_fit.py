@@ -224,6 +224,30 @@ def test_the_demo_replaces_nothing_of_the_users(tmp_path, capsys, monkeypatch):
         _check_folder(str(demo), copies)
 
 
+def test_the_demo_with_a_bad_option_writes_nothing(tmp_path, capsys, monkeypatch):
+    """The demo copied its scene and target into the folder, then refused a bad option with
+    "nothing written"; the copies (and a folder it made) are now removed again, and an
+    earlier demo's folder is left as it was."""
+    from fitting._cli import main
+    from fitting._demo import MARKER
+
+    monkeypatch.chdir(tmp_path)
+    for bad in (["--plot", "conv.gif"], ["--free", "material.difuse"],
+                ["--mask", "missing.png"]):
+        assert_main_refuses(main, ["--demo", "new", *bad], capsys)
+        assert os.listdir(tmp_path) == []
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / MARKER).write_text("")
+    shutil.copyfile(DEMO_SCENE, old / "scene.json")
+    before = snapshot(tmp_path)
+    assert_main_refuses(main, ["--demo", "old", "--plot", "conv.gif"], capsys)
+    after = snapshot(tmp_path)
+    assert after.keys() == before.keys()          # (the demo rewrites its own marker's text)
+    assert {k: v for k, v in after.items() if MARKER not in k} == {
+        k: v for k, v in before.items() if MARKER not in k}
+
+
 def test_the_demos_same_as_line_repeats_the_options_given():
     """It printed only the inputs and outputs: `--demo --solver adam` was not 'the same as'
     the command it showed."""
@@ -471,3 +495,46 @@ def test_an_exr_output_without_a_backend_is_refused_before_the_fit(bad_dir, caps
     assert_main_refuses(render_main, ["render", "start.json", "-o", "f.exr"], capsys,
                         "f.exr", "cannot write EXR")
     assert snapshot(bad_dir) == before
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_a_fit_stops_at_once_and_writes_nothing(tmp_path):
+    """A fit is one XLA program, and Ctrl-C in the thread running it acted only when the
+    whole solve returned (a 40,000-step Adam fit ran on for 91 s after the signal)."""
+    import signal
+    import subprocess
+    import threading
+    import time
+
+    from cli_helpers import script
+
+    shutil.copyfile(DEMO_SCENE, tmp_path / "scene.json")
+    shutil.copyfile(DEMO_TARGET, tmp_path / "target.png")
+    (tmp_path / "fitted.json").write_text("the user's\n")
+    before = snapshot(tmp_path)
+    cmd = [script("fit-material"), "scene.json", "target.png", "--out", "fitted.json",
+           "--report", "report.json", "--solver", "adam", "--max-steps", "1000000",
+           "--rtol", "1e-30", "--atol", "1e-30"]
+    # a child of an xdist worker may inherit an ignored SIGINT: Python then installs no handler
+    p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(p.stderr.readline, "")),
+                              daemon=True)
+    reader.start()
+    t0 = time.monotonic()
+    # wait for the solve itself (the progress counts steps after the compile)
+    while not any("step" in ln for ln in lines) and time.monotonic() - t0 < 240:
+        assert p.poll() is None, "".join(lines)
+        time.sleep(0.2)
+    assert any("step" in ln for ln in lines), "".join(lines)
+    t_sig = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    rc = p.wait(timeout=120)
+    waited = time.monotonic() - t_sig
+    reader.join(5)
+    assert rc == 130, "".join(lines)
+    assert waited < 10, f"exited {waited:.1f} s after Ctrl-C"
+    assert lines[-1].strip() == "fit-material: interrupted", lines[-3:]
+    assert snapshot(tmp_path) == before

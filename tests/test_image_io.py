@@ -188,6 +188,27 @@ def test_palette_transparency_is_alpha(tmp_path):
     np.testing.assert_array_equal(a[..., :3][idx == 2], [[0.0, 0.0, 1.0]] * 4)
 
 
+@pytest.mark.parametrize("channels", [1, 3])
+def test_a_16_bit_colours_transparency_is_alpha(tmp_path, channels):
+    """tRNS in a 16-bit grey or RGB PNG names one transparent value (its decoder ignored it:
+    a target's transparent background was fitted)."""
+    from difflight._png16 import PNG_SIGNATURE, _chunk
+    q = np.full((3, 4, channels), 40000, np.uint16)
+    q[0, :] = 7
+    q[2, 1] = 7
+    q[1, 3, 0] = 8                       # one sample off the key: opaque
+    png = encode_png16(q)
+    assert png.startswith(PNG_SIGNATURE)
+    trns = _chunk(b"tRNS", struct.pack(f">{channels}H", *[7] * channels))
+    (tmp_path / "t.png").write_bytes(png[:33] + trns + png[33:])   # after IHDR
+    a = dl.load_image(tmp_path / "t.png")
+    want = np.ones((3, 4))
+    want[0, :] = 0.0
+    want[2, 1] = 0.0
+    np.testing.assert_array_equal(a[..., 3], want)
+    np.testing.assert_array_equal(a[..., 0], q[..., 0] / 65535.0)
+
+
 @pytest.mark.parametrize("shape,mode", [((4, 5), "L"), ((4, 5, 2), "LA"), ((4, 5, 3), "RGB")])
 def test_grey_and_rgb_promoted_to_rgba(tmp_path, shape, mode):
     rng = np.random.default_rng(8)

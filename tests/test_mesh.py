@@ -135,6 +135,12 @@ def test_primitives_table_and_dtype():
 
 @pytest.mark.parametrize("call,match", [
     (lambda: dl.torus(n_major=2), "n_major must be an integer >= 3"),
+    # refused before allocating (a MemoryError traceback, or all the machine's memory)
+    (lambda: dl.torus(n_major=10 ** 9), "n_major too large: 48,000,000,000 triangles"),
+    (lambda: dl.icosphere(subdivisions=50), "subdivisions too large"),
+    (lambda: dl.uv_sphere(n_lon=3, n_lat=10 ** 8), "n_lat too large"),
+    (lambda: dl.plane(n=10 ** 5), "n too large"),
+    (lambda: dl.cylinder(n=10 ** 8), "n too large"),
     (lambda: dl.uv_sphere(n_lat=2.5), "n_lat must be an integer"),
     (lambda: dl.icosphere(subdivisions=-1), "subdivisions"),
     (lambda: dl.cube(0.0), "size must be a finite number > 0"),

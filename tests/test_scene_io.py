@@ -339,3 +339,13 @@ def test_a_new_size_keeps_an_ortho_cameras_vertical_extent(tmp_path):
     np.testing.assert_allclose(np.asarray(wide)[1], np.asarray(same)[1])
     kept = read_scene_file(path, {"width": 16, "height": 16}).scene.camera.projection
     np.testing.assert_array_equal(np.asarray(kept), np.asarray(same))
+
+
+def test_a_small_uniform_scale_is_not_singular(tmp_path):
+    """Singularity is judged relative to the matrix's scale: a uniform scale of 5e-5
+    (determinant 1.25e-13, condition number 1) was refused as "determinant 0"."""
+    doc = base_doc()
+    t = np.diag([5e-5, 5e-5, 5e-5, 1.0])
+    doc["objects"][0]["transform"] = t.tolist()
+    s = load_scene(write_doc(tmp_path / "s.json", doc))
+    np.testing.assert_allclose(np.asarray(s.objects[0].transform), t)
