@@ -18,8 +18,9 @@ materialised (pixels, M) array followed by `top_k` costs tens of nanoseconds per
   softmax logit `log D + z_n / gamma` of `_raster.py` as `-d^2 / sigma + (1 - z) / gamma`
   outside the triangle (`d` the distance to it: to its nearest edge *segment*) and `(1 - z) /
   gamma` inside: `min(0, x)` for `log_sigmoid(x)`, within log 2 of it, so the kept candidates
-  are those with the largest weights up to that factor. A face qualifies where its nearest
-  edge line is within the margin distance `m` (as the binning's enlarged boxes take it).
+  are those with the largest weights up to that factor. A face qualifies where the triangle
+  is within the margin distance `m` (its coverage at least the cutoff; the binning's boxes,
+  enlarged by `m`, hold every such sample, so the result does not depend on the tile size).
 """
 
 from __future__ import annotations
@@ -206,10 +207,15 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
                       / jnp.where(good, tot, 1.0), (z0 + z1 + z2) / 3.0)
         # outside, the distance to the triangle is that to its nearest edge segment (the
         # nearest edge *line* can be much nearer: a thin face's key then overestimated its
-        # weight by up to 26 nats and pushed out the face holding most of a pixel's weight)
-        # (a face qualifies by its nearest edge line, as the binning's enlarged boxes do)
+        # weight by up to 26 nats and pushed out the face holding most of a pixel's weight).
+        # A face qualifies within the margin of the triangle itself. (Before, within the
+        # margin of every edge line: the triangle grown with mitred corners, m / sin(theta/2)
+        # beyond a corner of angle theta, cut off wherever the binning's box ended, so a
+        # sliver's colour reached 14 px, D = 8e-88, into a farther face with 32-px tiles and
+        # not with 8-px ones.)
         outside = sd < 0
-        inside = inside & (sd >= -margin) & (z >= 0) & (z < 1)
+        near = ~outside | (d2 <= margin * margin)
+        inside = inside & near & (z >= 0) & (z < 1)
         key = jnp.where(outside, -d2 * inv_sig, 0.0) + (1.0 - z) * inv_gam
         return jnp.where(inside, (_sortable(key) & ~low) | (low - m[:, None, None]), _NONE)
 

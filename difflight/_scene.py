@@ -84,7 +84,8 @@ class RasterSettings(eqx.Module):
     - `samples`: n for n x n supersampling per pixel (at most 16).
     - `cull`: glCullFace mode, or "none" (GL_CULL_FACE disabled, GL's default).
     - `front_face`: glFrontFace, "ccw" (GL's default) or "cw".
-    - `candidates`: K, the nearest triangles kept per pixel (at most 256).
+    - `candidates`: K, the triangles kept per pixel (at most 256): soft mode keeps those of
+      largest estimated weight (coverage and depth), hard mode the nearest covering one.
     - `tile`: the side, in (supersampled) pixels, of the screen tiles faces are binned into
       (8 was fastest on XLA:CPU for torus-256, see benchmarks/bench_render.py); at most 256,
       and no more than the raster's longer side is used.

@@ -255,6 +255,46 @@ def test_soft_weights_sum_to_one_and_coverage_in_unit_interval():
         assert np.all(np.asarray(fr.weight)[np.asarray(fr.face) < 0] == 0.0)
 
 
+@pytest.mark.parametrize("tile", [8, 32])
+def test_a_sharp_corner_reaches_no_farther_than_the_margin(tile):
+    """A face is a candidate within the margin of the triangle (coverage >= the cutoff), not
+    of its edge lines: a sliver's mitred corner reached 14 px (D = 8e-88) into a farther quad
+    and, at gamma 1e-4, turned 115 of its 224 pixels red with 32-px tiles (none with 8)."""
+    from difflight._binning import COVERAGE_CUTOFF
+    n = 32
+    cam = dl.Camera(view=jnp.eye(4), projection=dl.ortho(0.0, n, 0.0, n, -10.0, 10.0))
+
+    def em(c):
+        return dl.Material(diffuse=(0, 0, 0, 1), ambient=(0, 0, 0, 1), emission=c)
+
+    up = jnp.asarray([[0.0, 0.0, 1.0]])
+    sliver = dl.Mesh(jnp.asarray([[0.0, 29.0, 1.0], [1.0, 30.0, 1.0], [12.0, 18.0, 1.0]]),
+                     np.array([[0, 2, 1]]), jnp.tile(up, (3, 1)))
+    quad = dl.Mesh(jnp.asarray([[16.0, 0.0, -1.0], [32.0, 0.0, -1.0], [32.0, 14.0, -1.0],
+                                [16.0, 14.0, -1.0]]), np.array([[0, 1, 2], [0, 2, 3]]),
+                   jnp.tile(up, (4, 1)))
+    sc = dl.Scene(objects=[dl.Object(sliver, material=em((1, 0, 0, 1))),
+                           dl.Object(quad, material=em((0, 0, 1, 1)))], lights=[], camera=cam,
+                  width=n, height=n, raster=dl.RasterSettings(mode="soft", sigma=1.0,
+                                                              gamma=1e-4, candidates=16,
+                                                              tile=tile))
+    img = np.asarray(dl.render(sc))
+    inner = img[19:, 17:]             # the quad's pixels at least a pixel from its edges
+    np.testing.assert_allclose(inner[..., :3], np.broadcast_to([0.0, 0.0, 1.0], inner[..., :3]
+                                                               .shape), atol=1e-6)
+    # and no pixel farther than the margin from the sliver has its face as a candidate
+    fr = dl.rasterize(sc)
+    m = np.sqrt(-np.log(COVERAGE_CUTOFF))        # D = sigmoid(-d^2 / sigma) at the cutoff
+    ys, xs = np.nonzero(np.any(np.asarray(fr.face) == 0, axis=-1))
+    P = np.stack([xs + 0.5, n - ys - 0.5], -1)
+    a, b, c = np.array([0.0, 29.0]), np.array([1.0, 30.0]), np.array([12.0, 18.0])
+
+    def seg(p, q):
+        t = np.clip(((P - p) @ (q - p)) / ((q - p) @ (q - p)), 0.0, 1.0)
+        return np.linalg.norm(P - p - t[:, None] * (q - p), axis=1)
+    assert np.min([seg(a, c), seg(c, b), seg(b, a)], axis=0).max() <= m + 1e-6
+
+
 def test_soft_candidates_keep_the_faces_with_the_largest_weights():
     """The K kept candidates hold (nearly) the K largest weights of the K = 32 raster. The
     selection key used the distance to the nearest edge *line* outside a triangle, which a
