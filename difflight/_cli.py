@@ -91,7 +91,8 @@ def _render(args) -> int:
     except ValueError as e:
         raise UserError(" ".join(str(e).split()), file=args.out) from None
     s = sf.scene
-    print(f"wrote {args.out} ({s.width}x{s.height}, {s.raster.mode}, {args.bits}-bit, "
+    depth = "float" if args.out.lower().endswith(".exr") else f"{args.bits}-bit"
+    print(f"wrote {args.out} ({s.width}x{s.height}, {s.raster.mode}, {depth}, "
           f"rendered in {seconds:.2f} s with compilation)")
     return EXIT_OK
 

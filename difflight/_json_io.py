@@ -23,6 +23,21 @@ __all__ = ["read_json", "Ctx", "expect_number", "expect_int", "expect_bool", "ex
            "dumps_json"]
 
 
+class _DuplicateKey(Exception):
+    pass
+
+
+def _no_duplicate_keys(pairs):
+    """json's object hook: a dict, refusing a key given twice (json.loads silently kept the
+    last: `"material": {...}, "material": {}` dropped the material)."""
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k)
+        out[k] = v
+    return out
+
+
 def read_json(path: str) -> Any:
     """The parsed content of the JSON file at `path`; a `UserError` naming the problem."""
     try:
@@ -41,7 +56,10 @@ def read_json(path: str) -> Any:
         raise UserError(f"not a UTF-8 text file (byte {e.start})", file=path,
                         fix="give a JSON scene file") from None
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=_no_duplicate_keys)
+    except _DuplicateKey as e:
+        raise UserError(f"the key {e.args[0]!r} appears twice in one object (JSON keeps only "
+                        "the last)", file=path, fix="give each key once") from None
     except json.JSONDecodeError as e:
         raise UserError(f"malformed JSON at line {e.lineno}, column {e.colno}: {e.msg}",
                         file=path, fix="fix the JSON syntax there") from None

@@ -339,7 +339,8 @@ class _Builder:
         if path in self.meshes:
             return self.meshes[path]
         if not os.path.isfile(path):
-            what = "is a folder" if os.path.isdir(path) else "not found"
+            what = ("is a folder" if os.path.isdir(path) else
+                    "is not a regular file" if os.path.exists(path) else "not found")
             raise ctx.error(f"mesh file {rel!r} {what}",
                             "give a path relative to the scene file's folder")
         from ._mesh_io import load_mesh
@@ -348,7 +349,10 @@ class _Builder:
             mesh = load_mesh(path)
         except ValueError as e:               # load_mesh names the file by the path we gave
             msg = " ".join(str(e).split())
-            msg = msg.replace(f"mesh file {path} ", "").replace(f"{path}: ", "")
+            for p in (os.path.abspath(path), path):      # the message names it once, by rel
+                for tail in (", ", ": ", " "):
+                    msg = msg.replace(f"mesh file {p}{tail}", "").replace(f"{p}{tail}", "")
+            msg = msg.removeprefix("mesh ")             # "mesh vertices contain NaN"
             problem, _, fix = msg.partition("; ")
             sep = ": " if problem.startswith("face") else " "
             raise ctx.error(f"mesh file {rel!r}{sep}{problem}", fix or None) from None

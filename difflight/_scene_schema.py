@@ -251,6 +251,8 @@ def inline_mesh(d: dict, ctx: Ctx) -> Mesh:
     if n is not None and n.shape != v.shape:
         raise ctx.at("normals").error(f"has {len(n)} rows for {len(v)} vertices",
                                       "give one normal per vertex")
+    if not len(v):
+        raise ctx.at("vertices").error("is empty", "give the mesh's vertices as rows of 3")
     if len(f) and (f.max() >= len(v) or f.min() < 0):
         bad = int(f.max()) if f.max() >= len(v) else int(f.min())
         raise ctx.at("faces").error(f"index {bad} is out of range for {len(v)} vertices",

@@ -169,8 +169,10 @@ def load_target(path: str, width: int, height: int, scene_path: str, srgb: bool,
     try:
         img = load_image(path, srgb=srgb)
     except ValueError as e:
-        msg = " ".join(str(e).split()).replace(f"{path} ", "").replace(f"{path}: ", "")
-        raise UserError(f"not an image ({msg})", file=path,
+        msg = " ".join(str(e).split()).replace(f"{path}: ", "").replace(f"{path} ", "")
+        # load_image's own "is not a readable image (...)": its reason, without the wrapper
+        msg = msg.removeprefix("is not a readable image (").removesuffix(")")
+        raise UserError(f"not a readable image ({msg})", file=path,
                         fix="give a PNG (8 or 16 bit) or EXR image") from None
     h, w = img.shape[:2]
     if (w, h) != (width, height):
@@ -220,6 +222,12 @@ class Job:
         from difflight._scene_io import read_scene_file
 
         self.args = args
+        files = [f for f in (args.free or []) if os.path.splitext(f)[1].lower() in
+                 (".json", ".png", ".exr")]
+        if not args.inputs and files:
+            # (argparse's --free takes every word after it: it said "no scene and target")
+            raise UserError(f"--free took {' '.join(files)} as parameter paths", key="--free",
+                            fix="put --free after the scene and target")
         groups = group_inputs(args.inputs)
         self.files = []                      # SceneFile per scene file
         self.views = []                      # (scene, scene_path, target_path)
@@ -291,6 +299,11 @@ class Job:
         if args.plot and os.path.splitext(args.plot)[1].lower() not in (".png", ".pdf",
                                                                         ".svg"):
             raise UserError("--plot must be a .png, .pdf or .svg file", file=args.plot)
+        for opt in ("--out", "--report"):
+            path = getattr(args, opt[2:])
+            if path and not _is_scene(path):   # (--out x.png wrote scene JSON into x.png)
+                raise UserError(f"{opt} is written as JSON and must end in .json", file=path,
+                                fix="give a .json file name")
 
     def _check_free(self) -> None:
         from fitting._free import parse_free

@@ -167,6 +167,11 @@ BAD_SCENES = [
      "did you mean 'camera'"),
     ("top-level-list", _raw("[1, 2]"), None, "JSON object"),
     ("malformed", _raw('{\n  "width": 32,,\n}'), None, "malformed JSON at line 2, column 15"),
+    ("inline-mesh-no-vertices", _edit(("objects", 0, "mesh"), {"vertices": [],
+                                                              "faces": [[0, 1, 2]]}),
+     "objects[0].mesh.vertices", "is empty"),
+    ("duplicate-key", _raw('{"width": 32, "height": 32, "width": 16}'), None,
+     "the key 'width' appears twice"),
     ("not-utf8", _raw("\udcff"), None, "not a UTF-8 text file"),
 ]
 

@@ -352,7 +352,7 @@ BAD_FIT_CASES = [
     (["missing.json", "target.png", "--out", "f.json"], ["missing.json", "not found"]),
     (["start.json", "sub/", "--out", "f.json"], ["sub/", "is a folder"]),
     (["start.json", "nothere.png", "--out", "f.json"], ["nothere.png", "not found"]),
-    (["start.json", "notimage.png", "--out", "f.json"], ["notimage.png", "not an image"]),
+    (["start.json", "notimage.png", "--out", "f.json"], ["notimage.png", "not a readable image"]),
     (["small.json", "target.png", "--out", "f.json"],
      ["target.png", "32x32", "16x8", "width x height"]),
     (["broken.json", "target.png", "--out", "f.json"],
@@ -380,6 +380,11 @@ BAD_FIT_CASES = [
 
 # The command's own checks of arguments, views and outputs, run in this process (main()).
 MORE_BAD_CASES = [
+    (["--free", "material.diffuse", "start.json", "target.png", "--out", "f.json"],
+     ["--free took start.json target.png as parameter paths", "put --free after"]),
+    (["start.json", "target.png", "--out", "f.png"], ["--out is written as JSON", ".json"]),
+    (["start.json", "target.png", "--out", "f.json", "--report", "r.txt"],
+     ["--report is written as JSON"]),
     (["sub", "target.png", "--out", "f.json"], ["first input must be a scene file"]),
     (["start.json", "target.png", "two.json", "target.png", "--out", "f.json"],
      ["two.json", "has 2 objects but start.json has 1", "same objects"]),
@@ -407,7 +412,7 @@ MORE_BAD_CASES = [
     (["start.json", "target.png", "--out", "f.json", "--mask", "target.png", "--mask",
       "target.png"], ["--mask", "2 --mask images for 1 views"]),
     (["start.json", "target.png", "--out", "f.json", "--mask", "notimage.png"],
-     ["notimage.png", "not an image"]),
+     ["notimage.png", "not a readable image"]),
     (["start.json", "target.png", "--out", "f.json", "--mask", "black.png"],
      ["target.png", "every pixel of this target is masked out"]),
     (["shared.json", "target.png", "--out", "f.json", "--free", "lights[0].diffuse"],
