@@ -742,11 +742,24 @@ def _frozen_note(param_history: np.ndarray) -> str:
         if not np.array_equal(param_history[k], param_history[k - 1]):
             break
         n += 1
-    if n < 3:
+    if n >= 3:
+        return (f" (the parameters did not change in the last {n} steps: every step was "
+                "rejected, as at an optimum roundoff cannot improve; loosen rtol/atol to have "
+                "it called converged)")
+    # or jittered within a hair: a spot cutoff fit on its softened edge moved by 1e-6 around
+    # 20.0227 for 90 steps, above rtol 1e-8, and ended "max_steps" with the returned scene
+    # exact (RMS 0)
+    h = np.asarray(param_history, np.float64)
+    if len(h) < 11 or not np.all(np.isfinite(h[-11:])):
         return ""
-    return (f" (the parameters did not change in the last {n} steps: every step was rejected, "
-            "as at an optimum roundoff cannot improve; loosen rtol/atol to have it called "
-            "converged)")
+    tail = h[-11:]
+    scale = np.maximum(np.abs(tail).max(axis=0), 1e-12)
+    spread = float(np.max((tail.max(axis=0) - tail.min(axis=0)) / scale))
+    if spread > 1e-5:
+        return ""
+    return (f" (the parameters moved by at most {spread:.1g} of their size in the last 10 "
+            "steps: the solver jitters about an optimum it cannot pin down to rtol/atol; "
+            "loosen them to have it called converged)")
 
 
 def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, noise,

@@ -71,7 +71,9 @@ class FitResult:
     - `rms`: the final RMS residual over the weighted residual entries; `loss`: `0.5 * RSS`;
       `n_residuals`: m, the residual entries with non-zero weight.
     - `steps`: solver steps; `compile_time`, `solve_time`, `warm_start_time` (seconds; the solve
-      time excludes compilation and includes the warm start); `history`: the loss per step;
+      time excludes compilation and includes the warm start and, with `uncertainty`, the
+      Jacobian and QR of the standard errors, which run in the same program); `history`: the
+      loss per step;
       `param_history`: the fitted components per step (rows), in scene units.
     - `prepare_time`: host preparation (rasterising the views once, effects, light terms);
       `fast_path`: visibility was cached; `terms_path`: only materials were free, so the light

@@ -461,3 +461,8 @@ def test_max_steps_at_a_frozen_optimum_says_so():
     note = _frozen_note(idle)
     assert "did not change in the last 3 steps" in note and "\n" not in note
     assert _frozen_note(idle[:-1]) == ""
+    # jitter within a hair for 10 steps (a spot cutoff on its softened edge: 1e-6 about 20.02)
+    jitter = 20.0227 + 1e-6 * np.cos(np.arange(30.0))[:, None] * np.ones(2)
+    note = _frozen_note(jitter)
+    assert "moved by at most 1e-07 of their size in the last 10 steps" in note
+    assert _frozen_note(np.concatenate([moving, jitter[:8]])) == ""
