@@ -102,7 +102,10 @@ class FreeParam:
     kind: str
     lo: float = -np.inf
     hi: float = np.inf
-    scale: float = 1.0
+    # Not part of the structure: the programs read it from the data (`start`'s consts), and
+    # where it comes from the start value (a point light's distance, an attenuation factor,
+    # raster.sigma) every new start recompiled the fit (10 s each for a light position).
+    scale: float = dataclasses.field(default=1.0, compare=False)
     shading: bool = True
 
     @property

@@ -426,6 +426,24 @@ def test_repeated_fits_compile_once_on_points(points_target):
     assert dl.trace_count("fit") == n0 + 1
 
 
+def test_new_starts_of_a_light_position_and_attenuation_compile_once(points_target):
+    """A free field's natural scale comes from its start value for a point light's position
+    (its distance) and for scalar light fields (an attenuation factor): it was part of the
+    compiled structure, so every new start compiled the fit again."""
+    from fit_scenes import white_point
+    free = ["lights[0].position", "lights[0].linear_attenuation"]
+    s = sphere_scene(PLASTIC, lights=[white_point((2.0, -2.0, 3.0), linear_attenuation=0.1)])
+    r0 = fitting.fit(s, points_target, free=free, max_steps=3, warm_start=False,
+                     backend=points_backend())
+    n0 = dl.trace_count("fit")
+    s2 = sphere_scene(PLASTIC, lights=[white_point((6.0, -5.0, 9.0), linear_attenuation=0.7)])
+    r = fitting.fit(s2, points_target, free=free, max_steps=3, warm_start=False,
+                    backend=points_backend())
+    assert dl.trace_count("fit") == n0 and r.compile_time == 0.0
+    assert r.param_history[0].tolist() == [6.0, -5.0, 9.0, 0.7]     # its own start, in units
+    assert r0.param_history[0].tolist() == [2.0, -2.0, 3.0, 0.1]
+
+
 @pytest.mark.slow
 def test_light_colour_fit_on_points():
     truth = sphere_scene(PLASTIC, lights=[white_point(diffuse=(0.9, 0.7, 0.5, 1))])
