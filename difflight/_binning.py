@@ -15,6 +15,7 @@ user's `jit` the geometry is traced: the plan falls back to `RasterSettings.face
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -260,14 +261,18 @@ def _sufficient(plan: RasterPlan, total: int, counts: np.ndarray) -> bool:
     return not bool(phase_overflow(plan, counts, np))
 
 
+GROWTH_ROOM = 1.5   # `with_room`'s headroom for a plan that replaces an outgrown one
+
+
 def raster_plan(scene) -> RasterPlan:
     """The static binning sizes for `scene` (computed with NumPy, nothing is compiled).
 
     From concrete geometry (also under `jax.grad` outside `jit`): the (conservative) number of
     (tile, face) pairs and largest tile's face count, rounded up to powers of two, and the
     scan phases. The last plan of each scene structure is kept and reused while it suffices
-    and costs at most 4x the work of a fresh one, so moving geometry (a fit of vertices or
-    camera) rarely recompiles. Inside a user's `jit` (traced geometry):
+    and costs at most 4x the work of a fresh one, and one that replaces an outgrown plan has
+    room to grow (`GROWTH_ROOM`), so moving geometry (a fit of vertices or camera, a zoom)
+    rarely recompiles. Inside a user's `jit` (traced geometry):
     `RasterSettings.faces_per_tile` / `tile_pairs` if set, else at most 256 faces per tile and
     4 tiles per face, all tiles in one phase; exceeding them raises at run time. To bin
     inside `jit` as outside it (the same scan phases and slots, less work than the fallback),
@@ -287,9 +292,14 @@ def raster_plan(scene) -> RasterPlan:
                            phases=_phases(per_tile, fpt, n_tiles, tile_pixels))
         key = _structure_key(scene)
         old = _PLAN_CACHE.get(key)
-        if old is not None and _sufficient(old, total, per_tile) and (
-                _work(old, tile_pixels) <= max(4 * _work(fresh, tile_pixels), _SMALL_SCAN)):
-            return old
+        if old is not None and _sufficient(old, total, per_tile):
+            if _work(old, tile_pixels) <= max(4 * _work(fresh, tile_pixels), _SMALL_SCAN):
+                return old
+        elif old is not None:
+            # outgrown: the geometry moves and grows (a camera zooming in, a fit of a pose),
+            # so the next plan gets room to grow into. Before, a fresh plan without any made
+            # 9 of 12 frames of a zoom recompile (3-12 s each, against 9 ms for a frame).
+            fresh = dataclasses.replace(with_room(fresh, n_tiles, GROWTH_ROOM), exact=True)
         if len(_PLAN_CACHE) >= _PLAN_CACHE_SIZE:
             _PLAN_CACHE.pop(next(iter(_PLAN_CACHE)))
         _PLAN_CACHE[key] = fresh

@@ -14,6 +14,8 @@ re-rendering with moving geometry rarely recompiles.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -45,7 +47,9 @@ def capacity(face, key) -> int | None:
     old = _CACHE.get(key)
     if old is not None and count <= old <= max(2 * count, 256):
         return min(old, total)
-    n = min(_round_up(count), total)
+    # outgrown (the geometry grows): room to grow into, as the binning plan gets
+    n = min(_round_up(math.ceil(count * 1.25) if old is not None and count > old else count),
+            total)
     if len(_CACHE) >= _CACHE_SIZE:
         _CACHE.pop(next(iter(_CACHE)))
     _CACHE[key] = n

@@ -93,3 +93,24 @@ def test_bad_settings_are_refused():
         dl.plan_for_jit(torus_scene("hard", "flat"), headroom=0.5)
     with pytest.raises(ValueError, match="outside jit"):
         jax.jit(lambda s: dl.plan_for_jit(s).width)(torus_scene("hard", "flat"))
+
+
+def test_a_zooming_camera_rarely_needs_a_new_binning_plan():
+    """A plan that replaces an outgrown one gets room to grow into: a camera zooming from 6 to
+    1.5 units in 12 frames needed a new plan (a recompile, 3-12 s) in 8 of the 11 frames after
+    the first; the plans are NumPy-only, so no render is needed to count them."""
+    import dataclasses
+
+    from difflight._binning import _PLAN_CACHE
+    base = dl.Scene(objects=[dl.Object(dl.torus(1.0, 0.4, 48, 24, dtype=jnp.float32))],
+                    lights=[dl.Light()], camera=dl.Camera.look_at((0.0, -4.6, 3.8)),
+                    width=128, height=128, raster=dl.RasterSettings(mode="hard"))
+    _PLAN_CACHE.clear()
+    plans = []
+    for i in range(12):
+        d = 6.0 - 4.5 * i / 11
+        cam = dl.Camera.look_at((0.0, -0.77 * d, 0.64 * d), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0),
+                                fovy=45.0, aspect=1.0, near=0.1, far=100.0)
+        plans.append(dl.raster_plan(dataclasses.replace(base, camera=cam)))
+    changes = sum(a != b for a, b in zip(plans, plans[1:]))
+    assert changes <= 4, [(p.faces_per_tile, p.pairs, p.phases) for p in plans]
