@@ -110,6 +110,8 @@ def _parity(x, y):
     return jnp.where(even, 1.0, -1.0)
 
 
+KEY_CHUNK = 1 << 24   # soft mode: selection keys computed at once (int32 entries, 64 MB)
+
 PACKED_TABLE = True  # one row gather of the (F, 20) table per phase (bench_layout.py measured
 # the per-round separate columns faster when the keys were computed round by round)
 
@@ -255,9 +257,25 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
         ids, rounds = tf[:n, lo:hi].T, jnp.arange(lo, hi, dtype=jnp.int32)
         if soft:
             # all keys of the phase in one vectorised pass ((rounds, tiles, T*T) int32),
-            # then only the cheap insertion runs round by round
-            x = soft_keys(ids, rounds, X_all[:n][None], Y_all[:n][None])
-            sub, _ = jax.lax.scan(insert, sub, x)
+            # then only the cheap insertion runs round by round; in chunks of rounds when
+            # that array would pass KEY_CHUNK entries (400 stacked screen-filling quads at
+            # 512^2 took 2.2 GB, against 0.66 GB in hard mode)
+            c = max(1, KEY_CHUNK // (n * shape[1]))
+            R = hi - lo
+            if R <= c:
+                x = soft_keys(ids, rounds, X_all[:n][None], Y_all[:n][None])
+                sub, _ = jax.lax.scan(insert, sub, x)
+            else:
+                nc = -(-R // c)
+                pad = nc * c - R          # padding rounds hold no face: their keys are _NONE
+                ids_c = jnp.pad(ids, ((0, pad), (0, 0)), constant_values=-1)
+                rounds_c = jnp.pad(rounds, (0, pad), constant_values=hi)
+
+                def chunk(carry, xs, n=n):
+                    x = soft_keys(xs[0], xs[1], X_all[:n][None], Y_all[:n][None])
+                    return jax.lax.scan(insert, carry, x)[0], None
+                sub, _ = jax.lax.scan(chunk, sub, (ids_c.reshape(nc, c, n),
+                                                   rounds_c.reshape(nc, c)))
         else:
             sub, _ = jax.lax.scan(make_step(X_all[:n], Y_all[:n]), sub, (ids, rounds))
         state = jax.tree_util.tree_map(lambda a, b, n=n: a.at[:n].set(b), state, sub)

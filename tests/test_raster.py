@@ -295,6 +295,22 @@ def test_a_sharp_corner_reaches_no_farther_than_the_margin(tile):
     assert np.min([seg(a, c), seg(c, b), seg(b, a)], axis=0).max() <= m + 1e-6
 
 
+def test_soft_keys_in_chunks_of_rounds_give_the_same_candidates(monkeypatch):
+    """Above `KEY_CHUNK` entries a scan phase's selection keys are computed a chunk of rounds
+    at a time (memory grew with pixels x faces per tile): the candidates are the same."""
+    import difflight._candidates as C
+    sc = dl.Scene(objects=[dl.Object(dl.torus(1.0, 0.4, 24, 12, dtype=jnp.float32))],
+                  lights=[dl.Light()], camera=dl.Camera.look_at((0.0, -3.0, 2.5)), width=48,
+                  height=40, raster=dl.RasterSettings(mode="soft", sigma=1.0, gamma=1e-2))
+    whole = np.asarray(dl.rasterize(sc).face)
+    img = np.asarray(dl.render(sc))
+    monkeypatch.setattr(C, "KEY_CHUNK", 3 * 64)     # 3 rounds of a one-tile phase at a time
+    jax.clear_caches()
+    np.testing.assert_array_equal(np.asarray(dl.rasterize(sc).face), whole)
+    np.testing.assert_array_equal(np.asarray(dl.render(sc)), img)
+    jax.clear_caches()
+
+
 def test_soft_candidates_keep_the_faces_with_the_largest_weights():
     """The K kept candidates hold (nearly) the K largest weights of the K = 32 raster. The
     selection key used the distance to the nearest edge *line* outside a triangle, which a
