@@ -18,17 +18,19 @@ materialised (pixels, M) array followed by `top_k` costs tens of nanoseconds per
   softmax logit `log D + z_n / gamma` of `_raster.py` as `-d^2 / sigma + (1 - z) / gamma`
   outside the triangle (`d` the distance to it: to its nearest edge *segment*) and `(1 - z) /
   gamma` inside: `min(0, x)` for `log_sigmoid(x)`, within log 2 of it, so the kept candidates
-  are those with the largest weights up to that factor. A face qualifies where the triangle
-  is within the margin distance `m` (its coverage at least the cutoff; the binning's boxes,
+  are those with the largest weights up to that factor. A face qualifies where its coverage
+  is at least the cutoff (the triangle within the margin distance `m`; the binning's boxes,
   enlarged by `m`, hold every such sample, so the result does not depend on the tile size).
 """
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 
-from ._binning import RasterPlan, tile_side
+from ._binning import COVERAGE_CUTOFF, RasterPlan, tile_side
 from ._numerics import safe_divide, soft_width
 from ._window import signed_area2
 
@@ -110,6 +112,8 @@ def _parity(x, y):
     return jnp.where(even, 1.0, -1.0)
 
 
+_LOG_CUT = math.log(1.0 / COVERAGE_CUTOFF - 1.0)   # D >= cutoff <=> d^2 / sigma <= this
+
 KEY_CHUNK = 1 << 24   # soft mode: selection keys computed at once (int32 entries, 64 MB)
 
 PACKED_TABLE = True  # one row gather of the (F, 20) table per phase (bench_layout.py measured
@@ -142,12 +146,12 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
       ties keep the earlier face, as GL's draw order does);
     - soft: the K largest selection keys `-d^2 / sigma + (1 - z) / gamma` (`d` the distance
       outside the triangle, to its nearest edge segment, 0 inside; output pixels), an
-      estimate of the softmax logit `log D + z_n / gamma`; a face qualifies within the margin
-      distance of the triangle (of its nearest edge line). The key (float32, mapped to an
-      order-preserving int32) carries the round index in its low `ceil(log2 M)` bits (ties
-      then keep the earlier face), so one int32 per slot holds key and face, and inserting
-      into the sorted K slots is one `min` and one `max` per slot: `new_0 = max(x, k_0)`,
-      `new_j = max(min(x, k_{j-1}), k_j)`.
+      estimate of the softmax logit `log D + z_n / gamma`; a face qualifies where its coverage
+      `D = sigmoid(-d^2 / sigma)` is at least the cutoff (`d^2 / sigma <= log(1/c - 1)`).
+      The key (float32, mapped to an order-preserving int32) carries the round index in its
+      low `ceil(log2 M)` bits (ties then keep the earlier face), so one int32 per slot holds
+      key and face, and inserting into the sorted K slots is one `min` and one `max` per
+      slot: `new_0 = max(x, k_0)`, `new_j = max(min(x, k_{j-1}), k_j)`.
 
     Tiles are sorted by face count (descending) so that the rounds of each phase run over a
     prefix of them only (see `_binning._phases`).
@@ -210,13 +214,15 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
         # outside, the distance to the triangle is that to its nearest edge segment (the
         # nearest edge *line* can be much nearer: a thin face's key then overestimated its
         # weight by up to 26 nats and pushed out the face holding most of a pixel's weight).
-        # A face qualifies within the margin of the triangle itself. (Before, within the
-        # margin of every edge line: the triangle grown with mitred corners, m / sin(theta/2)
-        # beyond a corner of angle theta, cut off wherever the binning's box ended, so a
-        # sliver's colour reached 14 px, D = 8e-88, into a farther face with 32-px tiles and
-        # not with 8-px ones.)
+        # A face qualifies where its coverage is at least the cutoff, by its distance to the
+        # triangle itself. (Before, within the binning's margin of every edge line: the
+        # triangle grown with mitred corners, m / sin(theta/2) beyond a corner of angle
+        # theta, cut off wherever the binning's box ended, so a sliver's colour reached 14 px,
+        # D = 8e-88, into a farther face with 32-px tiles and not with 8-px ones; and the
+        # margin's 1e-3 px of slack became all of it as sigma -> 0, keeping a face whose edge
+        # passed 5e-4 px from a centre with D = 0.)
         outside = sd < 0
-        near = ~outside | (d2 <= margin * margin)
+        near = ~outside | (d2 * inv_sig <= _LOG_CUT)
         inside = inside & near & (z >= 0) & (z < 1)
         key = jnp.where(outside, -d2 * inv_sig, 0.0) + (1.0 - z) * inv_gam
         return jnp.where(inside, (_sortable(key) & ~low) | (low - m[:, None, None]), _NONE)

@@ -295,6 +295,28 @@ def test_a_sharp_corner_reaches_no_farther_than_the_margin(tile):
     assert np.min([seg(a, c), seg(c, b), seg(b, a)], axis=0).max() <= m + 1e-6
 
 
+@pytest.mark.parametrize("sigma", [0.0, 1e-8])
+def test_a_face_just_beside_a_centre_is_not_kept_as_sigma_vanishes(sigma):
+    """A near face whose edge passes 5e-4 px beside a pixel centre has coverage 0 there (below
+    the cutoff): the far face covering the centre keeps the pixel, as in hard mode. The
+    binning margin's 1e-3 px of slack qualified it, and it took the pixel."""
+    n = 8
+    cam = dl.Camera(view=jnp.eye(4), projection=dl.ortho(0.0, n, 0.0, n, -10.0, 10.0))
+    up = jnp.tile(jnp.asarray([[0.0, 0.0, 1.0]]), (3, 1))
+    e = 5e-4
+
+    def obj(v, c):
+        return dl.Object(dl.Mesh(jnp.asarray(v), np.array([[0, 1, 2]]), up),
+                         material=dl.Material(diffuse=(0, 0, 0, 1), ambient=(0, 0, 0, 1),
+                                              emission=c))
+    objs = [obj([[0.0, 0.0, -1.0], [8.0, 0.0, -1.0], [0.0, 8.0, -1.0]], (0, 1, 0, 1)),
+            obj([[3.5 + e, 0.0, 1.0], [8.0, 0.0, 1.0], [3.5 + e, 8.0, 1.0]], (1, 0, 0, 1))]
+    sc = dl.Scene(objects=objs, lights=[], camera=cam, width=n, height=n,
+                  raster=dl.RasterSettings(mode="soft", sigma=sigma, gamma=1e-3, candidates=4))
+    np.testing.assert_allclose(np.asarray(dl.render(sc))[n - 1 - 3, 3], [0, 1, 0, 1],
+                               atol=1e-6)
+
+
 def test_soft_keys_in_chunks_of_rounds_give_the_same_candidates(monkeypatch):
     """Above `KEY_CHUNK` entries a scan phase's selection keys are computed a chunk of rounds
     at a time (memory grew with pixels x faces per tile): the candidates are the same."""
