@@ -327,16 +327,21 @@ def test_soft_keys_in_chunks_of_rounds_give_the_same_candidates(monkeypatch):
     """Above `KEY_CHUNK` entries a scan phase's selection keys are computed a chunk of rounds
     at a time (memory grew with pixels x faces per tile): the candidates are the same."""
     import difflight._candidates as C
-    sc = dl.Scene(objects=[dl.Object(dl.torus(1.0, 0.4, 24, 12, dtype=jnp.float32))],
-                  lights=[dl.Light()], camera=dl.Camera.look_at((0.0, -3.0, 2.5)), width=48,
-                  height=40, raster=dl.RasterSettings(mode="soft", sigma=1.0, gamma=1e-2))
-    whole = np.asarray(dl.rasterize(sc).face)
-    img = np.asarray(dl.render(sc))
+
+    def scene(k):   # (another K is another program; no pixel has K faces within reach)
+        return dl.Scene(objects=[dl.Object(dl.torus(1.0, 0.4, 12, 6, dtype=jnp.float32))],
+                        lights=[dl.Light()], camera=dl.Camera.look_at((0.0, -3.0, 2.5)),
+                        width=47, height=39,
+                        raster=dl.RasterSettings(mode="soft", sigma=0.3, gamma=1e-2,
+                                                 candidates=k))
+    whole = np.asarray(dl.rasterize(scene(24)).face)
+    assert (whole[..., -1] < 0).all() and (whole[..., 2] >= 0).any()
     monkeypatch.setattr(C, "KEY_CHUNK", 3 * 64)     # 3 rounds of a one-tile phase at a time
-    jax.clear_caches()
-    np.testing.assert_array_equal(np.asarray(dl.rasterize(sc).face), whole)
-    np.testing.assert_array_equal(np.asarray(dl.render(sc)), img)
-    jax.clear_caches()
+    n = dl.trace_count("rasterize")
+    chunked = np.asarray(dl.rasterize(scene(25)).face)
+    assert dl.trace_count("rasterize") == n + 1     # traced anew, in chunks
+    assert (chunked[..., -1] < 0).all()
+    np.testing.assert_array_equal(chunked[..., :24], whole)
 
 
 def test_soft_candidates_keep_the_faces_with_the_largest_weights():
