@@ -508,22 +508,24 @@ def test_ctrl_c_during_a_fit_stops_at_once_and_writes_nothing(tmp_path):
     whole solve returned (a 40,000-step Adam fit ran on for 91 s after the signal)."""
     import signal
     import subprocess
+    import sys
     import threading
     import time
-
-    from cli_helpers import script
 
     shutil.copyfile(DEMO_SCENE, tmp_path / "scene.json")
     shutil.copyfile(DEMO_TARGET, tmp_path / "target.png")
     (tmp_path / "fitted.json").write_text("the user's\n")
     before = snapshot(tmp_path)
-    cmd = [script("fit-material"), "scene.json", "target.png", "--out", "fitted.json",
+    # The console script's `main`, with Python's Ctrl-C handler put back first: a child of an
+    # xdist worker may inherit an ignored SIGINT, and Python then installs no handler (a
+    # preexec_fn would do it too, but forks a process that runs JAX's threads)
+    boot = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "from fitting._cli import main; sys.exit(main(sys.argv[1:]))")
+    cmd = [sys.executable, "-c", boot, "scene.json", "target.png", "--out", "fitted.json",
            "--report", "report.json", "--solver", "adam", "--max-steps", "1000000",
            "--rtol", "1e-30", "--atol", "1e-30"]
-    # a child of an xdist worker may inherit an ignored SIGINT: Python then installs no handler
     p = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                         text=True)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(p.stderr.readline, "")),
                               daemon=True)
