@@ -53,9 +53,9 @@ def edge_table(fs, along: bool = False):
     "double-sided" export), ties exactly and the earlier copy wins, as draw order says. Before,
     the reversed copy won a quarter of the pixels by rounding (Mesa: 3 %).
     """
-    x, y, z = _canonical_corners(fs["x"], fs["y"], fs["z"])
+    x, y, z, parity = _canonical_corners(fs["x"], fs["y"], fs["z"])
     # the orientation of the canonical order: the face's, times the permutation's parity
-    s = jnp.where(fs["area"] > 0, 1.0, -1.0) * _parity(fs["x"], fs["y"])
+    s = jnp.where(fs["area"] > 0, 1.0, -1.0) * parity
     cols, tcols = [], []
     for i in range(3):
         px, py = x[(i + 1) % 3], y[(i + 1) % 3]
@@ -90,26 +90,16 @@ def _before(x, y, i, j):
     return (x[i] < x[j]) | ((x[i] == x[j]) & ((y[i] < y[j]) | ((y[i] == y[j]) & (i < j))))
 
 
-def _ranks(x, y):
-    return [sum(_before(x, y, j, i).astype(jnp.int32) for j in range(3) if j != i)
-            for i in range(3)]
-
-
 def _canonical_corners(x, y, z):
-    """The three corners' x, y, z in the canonical (lexicographic) order."""
-    rank = _ranks(x, y)
-    out = []
-    for v in (x, y, z):
-        out.append([jnp.where(rank[0] == k, v[0], jnp.where(rank[1] == k, v[1], v[2]))
-                    for k in range(3)])
-    return out
-
-
-def _parity(x, y):
-    """+1 where the canonical order is an even permutation of the list's, -1 where odd."""
-    r0, r1, _ = _ranks(x, y)
+    """The three corners' x, y, z in the canonical (lexicographic) order, and the order's
+    parity: +1 where it is an even permutation of the list's, -1 where odd."""
+    rank = [sum(_before(x, y, j, i).astype(jnp.int32) for j in range(3) if j != i)
+            for i in range(3)]
+    out = [[jnp.where(rank[0] == k, v[0], jnp.where(rank[1] == k, v[1], v[2]))
+            for k in range(3)] for v in (x, y, z)]
+    r0, r1 = rank[0], rank[1]
     even = ((r0 == 0) & (r1 == 1)) | ((r0 == 1) & (r1 == 2)) | ((r0 == 2) & (r1 == 0))
-    return jnp.where(even, 1.0, -1.0)
+    return (*out, jnp.where(even, 1.0, -1.0))
 
 
 _LOG_CUT = math.log(1.0 / COVERAGE_CUTOFF - 1.0)   # D >= cutoff <=> d^2 / sigma <= this
@@ -135,8 +125,7 @@ def _sortable(key):
 _NONE = -(2 ** 31)  # int32 min: "no candidate" in the packed soft keys
 
 
-def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, tiles_xy,
-                    margin):
+def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, tiles_xy):
     """Per sample, the K best candidate faces, by scans over the tiles' face lists.
 
     Round m evaluates face m of every tile on all of that tile's pixels and updates per-pixel

@@ -270,7 +270,7 @@ def visibility(scene, plan: RasterPlan) -> Int[Array, "HS WS K"]:
     m = margin(scene.raster, clip.dtype)
     tile_faces, counts, overflow, grid = bin_faces(scene, fs, m, plan)
     face = tile_candidates(scene, edge_table(fs, along=scene.raster.mode == "soft"),
-                           tile_faces, counts, plan, grid, m)
+                           tile_faces, counts, plan, grid)
     if not plan.exact:
         face = eqx.error_if(
             face, overflow | phase_overflow(plan, counts),

@@ -714,20 +714,15 @@ def _block(tree):
     return jax.tree_util.tree_map(lambda a: np.asarray(a), jax.block_until_ready(tree))
 
 
-def _weight_scale(problem: Problem, out: dict) -> float:
+def _weight_scale(out: dict) -> float:
     """The RMS weight of the informative residual rows (those some parameter moves; 1
     without weights): the factor from the noise of a target's value to the noise of its
     weighted residual, so that scaling every weight by c changes no verdict (before, weights
     0.01 made ambient undetermined), and the weights of rows no parameter moves (background,
     masked-out or saturated pixels) change none either (before, weighting the background 300x
-    did)."""
-    m_live = int(out.get("m_live", 0))
-    if m_live > 0 and "w2_live" in out:
-        return float(np.sqrt(float(out["w2_live"]) / m_live))
-    ws = problem.data["weights"]
-    w = np.concatenate([np.asarray(a, np.float64).reshape(-1) for a in ws])
-    w = w[w > 0]
-    return float(np.sqrt(np.mean(w * w))) if w.size else 1.0
+    did). `out`: the solve program's, with the uncertainty's `m_live` and `w2_live`."""
+    m_live = int(out["m_live"])
+    return float(np.sqrt(float(out["w2_live"]) / m_live)) if m_live > 0 else 1.0
 
 
 def _frozen_note(param_history: np.ndarray) -> str:
@@ -800,7 +795,7 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
     if "R" in out:
         intervals = {}
         # the noise is per unweighted residual: the Jacobian is of the weighted ones
-        noise = None if noise is None else noise * _weight_scale(problem, out)
+        noise = None if noise is None else noise * _weight_scale(out)
         if softness > 0:      # a free cutoff's soft cone edge
             thr = noise_threshold(float(out["rss_live"]), int(out["m_live"]),
                                   int(np.asarray(out["R"]).shape[1]), noise)
