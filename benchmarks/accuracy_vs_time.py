@@ -385,7 +385,9 @@ def run_fit(size=64, solver="lm", rtol=1e-8, max_steps=100, views=1, start=None,
             learning_rate=1e-2, warm_start=False, free_light=False, kind="noisy",
             targets=None, repeats=3):
     """Fits of the torus material (and light position) from a clearly wrong start; the solve
-    is repeated `repeats` times (the compiled program is reused) and its median time kept."""
+    is repeated `repeats` times (the compiled program is reused) and the median time of the
+    runs after the first kept (the first run's preparation compiles the rasteriser and light
+    terms programs, which `prepare_time` counts; one run alone is kept as it is)."""
     import fitting
 
     angles = [0.0, 120.0, 240.0][:views]
@@ -405,12 +407,13 @@ def run_fit(size=64, solver="lm", rtol=1e-8, max_steps=100, views=1, start=None,
                           uncertainty=False, rms_tol=None)
         runs.append((res, time.perf_counter() - t0))
     res = runs[0][0]
+    warm = runs[1:] or runs
     truth = np.concatenate([MATERIAL_TRUTH, LIGHT_TRUTH]) if free_light else MATERIAL_TRUTH
     x = np.array([p.value for p in res.parameters])
     hist = [_param_error(row, truth) for row in np.asarray(res.param_history)]
     return res, {"param_error": _param_error(x, truth), "steps": int(res.steps),
-                 "result": res.result, "solve_s": statistics.median(r.solve_time for r, _ in runs),
-                 "prepare_s": statistics.median(r.prepare_time for r, _ in runs),
+                 "result": res.result, "solve_s": statistics.median(r.solve_time for r, _ in warm),
+                 "prepare_s": statistics.median(r.prepare_time for r, _ in warm),
                  "compile_s": float(res.compile_time), "history_errors": hist,
                  "wall_first_s": runs[0][1], "size": size, "solver": solver, "rtol": rtol,
                  "views": views, "targets": kind, "repeats": repeats,
@@ -439,7 +442,7 @@ def fit_sweeps(quick=False, log=print) -> list:
     for solver, kw in solvers:
         steps = 400 if solver == "adam" else 100
         _, info = run_fit(size, solver, max_steps=steps, kind="exact", targets=exact,
-                          repeats=1 if quick else 3, **kw)
+                          repeats=2 if quick else 4, **kw)
         label = solver + (f" lr={kw['learning_rate']:g}" if "learning_rate" in kw else "") + (
             " + warm start" if kw.get("warm_start") else "")
         add("solver", label, info, label=label)
@@ -596,7 +599,9 @@ def recommend(results) -> dict:
         if noisy:
             ok = [p for p in noisy if p["param_error"] <= err]
             p = (min(ok, key=lambda p: p["solve_s"] + p["prepare_s"]) if ok and level != "exact"
-                 else min(noisy, key=lambda p: (p["param_error"], p["solve_s"])))
+                 # errors equal to 4 digits tie (rounding, not accuracy): the faster wins
+                 else min(noisy, key=lambda p: (float(f"{p['param_error']:.4g}"),
+                                                p["solve_s"] + p["prepare_s"])))
             row["fit targets"] = {"knob": p["knob"], "value": p["value"],
                                   "param_error": p["param_error"], "within_budget": bool(ok),
                                   "seconds": p["solve_s"] + p["prepare_s"]}

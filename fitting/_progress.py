@@ -54,10 +54,15 @@ class FitProgress:
         self.calls = 0
 
     def _line(self) -> str:
+        since = time.perf_counter() - self._t0
         if self.step == 0:
-            return f"fit: {self.label} ... {time.perf_counter() - self._t0:.1f} s"
-        return (f"fit: step {self.step}/{self.max_steps}  loss {fmt_number(self.loss)}  "
+            # a log gets this line once, as the phase starts: no clock (it would read 0.0 s)
+            return f"fit: {self.label} ..." + (f" {since:.1f} s" if self.live else "")
+        line = (f"fit: step {self.step}/{self.max_steps}  loss {fmt_number(self.loss)}  "
                 f"elapsed {self.elapsed:.2f} s")
+        if not self.live and self._printed == 0:
+            line += f"  (first step {since:.1f} s after the start: {self.label})"
+        return line
 
     def __enter__(self) -> FitProgress:
         self._t0 = time.perf_counter()
@@ -120,7 +125,8 @@ def print_result(result, console: Console | None = None, extra: list[str] | None
     c.print(Text(f"result: {msg}{verdict}", style=style))
     c.print(f"solver: {result.solver}, {result.steps} steps; RMS residual "
             f"{fmt_number(result.rms)} over {result.n_residuals} residuals")
-    c.print(f"time: compile {result.compile_time:.2f} s, solve {result.solve_time:.2f} s")
+    c.print(f"time: prepare {result.prepare_time:.2f} s (rasterising, light terms, their "
+            f"compilation), compile {result.compile_time:.2f} s, solve {result.solve_time:.2f} s")
     for w in result.warnings:
         c.print(Text(f"warning: {w}", style="yellow"))
     for line in extra or ():

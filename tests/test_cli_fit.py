@@ -473,8 +473,10 @@ def test_progress_in_a_log_and_on_a_terminal():
         for k in range(1, 21):
             p(k, 1.0 / k, 0.01 * k)
     lines = buf.getvalue().splitlines()
-    assert lines[0].startswith("fit: compiling")
+    assert lines[0] == "fit: compiling ..."       # no clock: it would say 0.0 s in a log
     assert len(lines) == 3 and "step 1/50" in lines[1] and "loss 1 " in lines[1]
+    assert "s after the start: compiling)" in lines[1]       # how long the phase took
+    assert "after the start" not in lines[2]
     assert "step 20/50" in lines[2] and "loss 0.05" in lines[2] and "elapsed 0.20 s" in lines[2]
     buf = io.StringIO()
     with FitProgress(50, console=Console(file=buf, force_terminal=True, width=100)) as p:
