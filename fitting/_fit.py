@@ -51,6 +51,7 @@ from difflight._tracing import count_trace
 
 from . import _free as F
 from ._cutoff import cutoff_intervals, polish_cutoffs, render_rss
+from ._hard_edge import refine
 from ._normal_lm import NormalLevenbergMarquardt
 from ._result import FitResult, ParameterRow
 from ._solve import ProgressHook, compiled, history_size, solve_loop
@@ -175,7 +176,7 @@ def _per_target(x, n: int, what: str) -> list:
     """One entry per target: None, a number for all, a list, or a stacked (T, ...) array."""
     if x is None:
         return [None] * n
-    if np.isscalar(x):
+    if np.isscalar(x) or np.ndim(x) == 0:        # a number, a NumPy / JAX scalar or 0-d array
         return [x] * n
     if isinstance(x, list | tuple):
         if len(x) != n:
@@ -273,16 +274,34 @@ def _plan_overflow(err: Exception) -> bool:
     return any(m in str(err) for m in _OVERFLOW)
 
 
-def _softness(params, x0, spot_softness) -> float:
-    """The spot-edge width (cosine units) when a cutoff is free: given, or by default 2% of
-    the start cone's `1 - cos(cutoff)` (in [1e-4, 1e-2])."""
-    cuts = [float(x[0]) for p, x in zip(params, x0, strict=True) if p.keys[-1] == "spot_cutoff"]
+_HARD_EDGE = "hard"     # `prepare`'s spot_softness for the second, hard-edged solve (_hard_edge)
+
+
+def _softness(scene, params, x0, spot_softness) -> float:
+    """The spot-edge width (cosine units) when a spot's cutoff or direction is free (GL's hard
+    edge gives neither a gradient; the direction of a spot with exponent 0 is seen only
+    there): given, or by default 2% of the start cone's `1 - cos(cutoff)` (in [1e-4, 1e-2])."""
+    if spot_softness is _HARD_EDGE:
+        return 0.0
+    cuts = []
+    for p, x in zip(params, x0, strict=True):
+        if p.keys[0] != "lights" or len(p.keys) != 3:
+            continue
+        if p.keys[-1] == "spot_cutoff":
+            cuts.append(float(x[0]))
+        elif p.keys[-1] == "spot_direction":
+            c = float(np.asarray(scene.lights[p.keys[1]].spot_cutoff))
+            if c < 180.0:                    # (180: not a spot, no edge)
+                cuts.append(c)
+    if spot_softness is not None and not spot_softness > 0:
+        raise ValueError(f"spot_softness = {spot_softness!r} must be > 0 (a hard cone edge has "
+                         "no gradient)")
     if not cuts:
+        if spot_softness is not None:
+            raise ValueError("spot_softness is used only when a spot's cutoff or direction is "
+                             "free; leave it out")
         return 0.0
     if spot_softness is not None:
-        if not spot_softness > 0:
-            raise ValueError(f"spot_softness = {spot_softness!r} must be > 0 when a spot cutoff "
-                             "is free (a hard cone edge has no gradient)")
         return float(spot_softness)
     widths = [0.02 * (1.0 - np.cos(np.deg2rad(min(c, 90.0)))) for c in cuts]
     return float(np.clip(min(widths), 1e-4, 1e-2))
@@ -363,7 +382,7 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
                 term_list.append(reuse.data["terms"][t])
         else:
             eff = backend.scene_effects(vs, free=paths)
-            soft = _softness(params, x0, spot_softness)
+            soft = _softness(scene, params, x0, spot_softness)
             if soft:
                 eff = tuple(dataclasses.replace(e, spot_softness=soft) for e in eff)
             effects.append(tuple(eff))
@@ -825,6 +844,11 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
                         + " (the standard error ignores the bound)")
     if not success and name not in ("target_not_reached",):
         warnings.append(f"the solver did not converge: {message}")
+    if combos and not success:
+        warnings.append("the fit did not succeed and some parameters do not change the render "
+                        "where it ended: the start may be where they have no effect (a light "
+                        "inside the object or turned away, every attenuation factor 0); "
+                        "start elsewhere before adding targets")
     fitted = F.set_values(scene, params, [jnp.asarray(v) for v in xs])
     fitted_views = []
     for v in views if views is not None else []:
@@ -888,7 +912,8 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
         rtol: float | None = None, atol: float | None = None, max_steps: int = 100, masks=None,
         weights=None, views=None, progress: Callable | None = None, warm_start: bool | str = True,
         learning_rate: float = 1e-2, spot_softness: float | None = None,
-        rms_tol: float | None = RMS_TOL, noise: float | None = NOISE_8BIT, uncertainty: bool = True,
+        refine_hard_edge: bool = True, rms_tol: float | None = RMS_TOL,
+        noise: float | None = NOISE_8BIT, uncertainty: bool = True,
         backend: Backend | None = None) -> FitResult:
     """Fit the free parameters of `scene` so its renders match `targets`.
 
@@ -914,9 +939,12 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
     - `progress`: `progress(step, loss, elapsed_seconds)`, called on the host after each step.
     - `warm_start`: True (linear solve for the material colours and a refined shininess grid),
       "linear" (no grid) or False. It is kept only if it lowers the loss.
-    - `spot_softness`: when a spot cutoff is free, GL's hard cone edge is replaced by a logistic
-      of this width (in cosine units) so the cutoff has a gradient; default 2% of the start
-      cone's `1 - cos(cutoff)`, within [1e-4, 1e-2].
+    - `spot_softness`: when a spot's cutoff or direction is free, GL's hard cone edge is
+      replaced by a logistic of this width (in cosine units) so they have a gradient; default
+      2% of the start cone's `1 - cos(cutoff)`, within [1e-4, 1e-2]. The cutoffs are then
+      polished on the hard edge, and the other free parameters solved again with it from
+      there (`fitting._hard_edge`; kept where it fits better: `refined_hard_edge`), unless
+      `refine_hard_edge` is False (for a target rendered with the same soft edge).
     - `rms_tol`: a converged fit whose RMS residual exceeds it is reported as
       "target_not_reached" (not a success); None disables it. Default: one 8-bit step.
     - `noise`: the per-residual noise floor used to decide undetermined combinations.
@@ -952,7 +980,17 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
                     "parameters") from None
             headroom *= 2.0
     opt = opt_used
-    return build_result(problem, out, solver_name=solver_name, rms_tol=rms_tol, noise=noise,
-                        compile_time=compile_time, solve_time=solve_time, warm_time=warm_time,
-                        scene=scene, views=views,
-                        compressed=is_compressed(opt, problem))
+    result = build_result(problem, out, solver_name=solver_name, rms_tol=rms_tol, noise=noise,
+                          compile_time=compile_time, solve_time=solve_time,
+                          warm_time=warm_time, scene=scene, views=views,
+                          compressed=is_compressed(opt, problem))
+    if result.spot_softness > 0 and refine_hard_edge:
+        # the soft cone edge biases the spot's direction and exponent as well as its cutoff:
+        # solve them again with GL's edge (`_hard_edge`)
+        def again(sc, vw, specs):
+            return fit(sc, targets, specs, solver, rtol=rtol, atol=atol, max_steps=max_steps,
+                       masks=masks, weights=weights, views=vw, warm_start=False,
+                       learning_rate=learning_rate, spot_softness=_HARD_EDGE, rms_tol=rms_tol,
+                       noise=noise, uncertainty=uncertainty, backend=backend)
+        result = refine(result, problem, again, result.spot_softness, rms_tol)
+    return result

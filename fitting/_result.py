@@ -75,14 +75,19 @@ class FitResult:
       Jacobian and QR of the standard errors, which run in the same program); `history`: the
       loss per step;
       `param_history`: the fitted components per step (rows), in scene units.
-    - `prepare_time`: host preparation (rasterising the views once, effects, light terms);
+    - `prepare_time`: host preparation (rasterising the views once, effects, light terms,
+      with the compilation of those programs the first time a structure is seen: it is not in
+      `compile_time`, which is the solver program's);
       `fast_path`: visibility was cached; `terms_path`: only materials were free, so the light
       terms were computed once and each residual re-ran only the materials
       (`difflight.lighting_terms`);
       `compressed_jacobian`: "lm", "gn" or "dogleg" ran on normal equations assembled from a
       compressed Jacobian (one forward-mode product per group of columns that move disjoint
       colour channels, `fitting._sparse_jac`) instead of the materialised one: same iterates;
-      `spot_softness`: the spot-edge width used (0: GL's hard edge).
+      `spot_softness`: the spot-edge width used (0: GL's hard edge); `refined_hard_edge`: a
+      second solve with GL's hard edge (every free parameter but the cutoffs) improved on the
+      soft-edged one and is what the values, errors and verdict are (`history` and
+      `param_history` then run through both solves, the first's losses those of its soft edge).
     - `warnings`: undetermined combinations, parameters at bounds; `undetermined`: the
       combinations as tuples of field paths; `sigma`: `sqrt(RSS / (m - n))` over the *live*
       residuals (those some parameter moves: uncovered, masked and saturated pixels carry no
@@ -116,6 +121,7 @@ class FitResult:
     spot_softness: float = 0.0
     terms_path: bool = False
     compressed_jacobian: bool = False
+    refined_hard_edge: bool = False
 
     # --- views of the table ---------------------------------------------------------------
     def _by_path(self, attr: str) -> dict[str, np.ndarray]:
@@ -164,8 +170,10 @@ class FitResult:
             message=self.message, success=self.success, rms=_jsonable(self.rms),
             loss=_jsonable(self.loss), n_residuals=self.n_residuals, steps=self.steps,
             compile_time=self.compile_time, solve_time=self.solve_time,
-            warm_start_time=self.warm_start_time, sigma=_jsonable(self.sigma),
-            parameters=self.table(), warnings=list(self.warnings),
+            warm_start_time=self.warm_start_time, prepare_time=self.prepare_time,
+            sigma=_jsonable(self.sigma), spot_softness=self.spot_softness,
+            refined_hard_edge=self.refined_hard_edge, parameters=self.table(),
+            warnings=list(self.warnings),
             undetermined=[list(u) for u in self.undetermined],
             history=[_jsonable(h) for h in self.history])
 
@@ -189,8 +197,8 @@ class FitResult:
         out.append(f"result: {self.result} ({self.message})")
         out.append(f"solver: {self.solver}, {self.steps} steps; RMS residual {self.rms:.4g} over "
                    f"{self.n_residuals} residuals")
-        out.append(f"time: compile {self.compile_time:.3f} s, solve {self.solve_time:.3f} s "
-                   f"(warm start {self.warm_start_time:.3f} s)")
+        out.append(f"time: prepare {self.prepare_time:.3f} s, compile {self.compile_time:.3f} s, "
+                   f"solve {self.solve_time:.3f} s (warm start {self.warm_start_time:.3f} s)")
         for w in self.warnings:
             out.append(f"warning: {w}")
         return "\n".join(out)

@@ -339,6 +339,17 @@ def test_scaling_every_weight_changes_no_verdict(points_target):
             np.testing.assert_allclose(r.stderrs[k], v, rtol=1e-6, err_msg=k)
 
 
+def test_a_zero_d_array_weight_is_a_number_for_every_target(points_target):
+    """`weights=np.asarray(2.0)` with two targets raised IndexError (tuple index out of
+    range): a 0-d array was not taken for a number."""
+    base = fitting.fit(sphere_scene(WRONG), [points_target, points_target], weights=2.0,
+                       backend=points_backend())
+    for w in (np.asarray(2.0), jnp.asarray(2.0), np.float32(2.0)):
+        r = fitting.fit(sphere_scene(WRONG), [points_target, points_target], weights=w,
+                        backend=points_backend())
+        np.testing.assert_allclose(r.param_history[-1], base.param_history[-1], rtol=1e-6)
+
+
 def test_weights_of_rows_no_parameter_moves_change_no_verdict():
     """The noise floor scales with the weights of the informative rows only. Before, it took
     the RMS of every non-zero weight, so weighting the background (rows no material moves)

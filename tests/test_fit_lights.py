@@ -30,6 +30,18 @@ def test_point_light_position(shading, mode):
     assert w == 1.0  # w held
 
 
+def test_a_start_without_gradient_is_named_as_a_possible_cause():
+    """A point light starting inside the sphere lights nothing the camera sees: the fit cannot
+    move, and the warning only advised adding targets (which determine the position: from
+    outside the same target gives it to 1e-13)."""
+    p = np.array([1.5, -2.0, 2.5])
+    tgt = dl.render(sphere_scene(lights=[white_point(p)]))
+    r = fitting.fit(sphere_scene(lights=[white_point(np.array([0.2, -0.2, 0.5]))]), tgt,
+                    free=["lights[0].position"], warm_start=False)
+    assert not r.success and any(p.undetermined for p in r.parameters)
+    assert any("the start may be where they have no effect" in w for w in r.warnings)
+
+
 def test_attenuation_factors():
     p = np.array([0.9, -1.2, 1.5])
     att = dict(constant_attenuation=0.5, linear_attenuation=0.3, quadratic_attenuation=0.1)
@@ -71,7 +83,8 @@ def test_spot_direction_cutoff_exponent_from_a_soft_edged_target():
                 for e in dl.scene_effects(truth, free=SPOT_FREE))
     tgt = dl.render(truth, effects=eff)
     r = fitting.fit(_spot_scene(START_DIR, 32.0, 3.0), tgt, free=SPOT_FREE,
-                    spot_softness=SOFTNESS, warm_start=False, max_steps=200)
+                    spot_softness=SOFTNESS, warm_start=False, max_steps=200,
+                    refine_hard_edge=False)
     assert r.success and r.spot_softness == SOFTNESS, r.summary()
     assert _angle_deg(r.value("lights[0].spot_direction"), SPOT_DIR) < 1e-4
     np.testing.assert_allclose(r.value("lights[0].spot_cutoff"), 25.0, rtol=1e-5)
@@ -90,6 +103,35 @@ def test_spot_from_a_gl_hard_edged_target():
     assert _angle_deg(r.value("lights[0].spot_direction"), SPOT_DIR) < 0.05
     assert abs(float(r.value("lights[0].spot_cutoff")[0]) - 25.0) < 0.1
     assert abs(float(r.value("lights[0].spot_exponent")[0]) - 10.0) < 0.3
+
+
+def test_a_gl_target_fitted_from_the_truth_stays_there():
+    """The soft edge's optimum is not GL's: started at the truth, the soft fit moved the
+    direction 0.35 degrees and the exponent to 9.82 +- 0.01, 'converged', while the truth
+    renders the target exactly. The hard-edged solve after it comes back to the truth."""
+    truth = _spot_scene(SPOT_DIR, 25.0, 10.0)
+    r = fitting.fit(truth, dl.render(truth), free=SPOT_FREE, warm_start=False, max_steps=200)
+    assert r.success and r.refined_hard_edge and r.spot_softness > 0, r.summary()
+    assert r.rms < 1e-9
+    assert _angle_deg(r.value("lights[0].spot_direction"), SPOT_DIR) < 1e-6
+    np.testing.assert_allclose(r.value("lights[0].spot_exponent"), 10.0, rtol=1e-8)
+    assert abs(float(r.value("lights[0].spot_cutoff")[0]) - 25.0) < 0.1
+
+
+def test_a_free_direction_of_a_spot_with_exponent_0_moves_on_a_soft_edge():
+    """With exponent 0 only the cone's edge tells the direction. Before, the edge was soft
+    only for a free cutoff: the direction (cutoff held) had no gradient, stayed 6.1 degrees
+    off and was called undetermined by the targets."""
+    truth = _spot_scene(SPOT_DIR, 25.0, 0.0)
+    r = fitting.fit(_spot_scene(START_DIR, 25.0, 0.0), dl.render(truth),
+                    free=["lights[0].spot_direction"], max_steps=100)
+    assert r.spot_softness > 0
+    before = _angle_deg(START_DIR, SPOT_DIR)
+    assert _angle_deg(r.value("lights[0].spot_direction"), SPOT_DIR) < 0.25 * before
+    assert not any(p.undetermined for p in r.parameters)
+    with pytest.raises(ValueError, match="spot_softness is used only when"):
+        fitting.fit(truth, dl.render(truth), free=["lights[0].spot_exponent"],
+                    spot_softness=1e-3)
 
 
 def test_cone_edge_outside_the_image_leaves_the_cutoff_undetermined():
