@@ -20,7 +20,12 @@ materialised (pixels, M) array followed by `top_k` costs tens of nanoseconds per
   gamma` inside: `min(0, x)` for `log_sigmoid(x)`, within log 2 of it, so the kept candidates
   are those with the largest weights up to that factor. A face qualifies where its coverage
   is at least the cutoff (the triangle within the margin distance `m`; the binning's boxes,
-  enlarged by `m`, hold every such sample, so the result does not depend on the tile size).
+  enlarged by `m`, hold every such sample, so which faces qualify does not depend on the tile
+  size). Which K of them are kept can: the packed key gives its low `ceil(log2 M)` bits to the
+  position (M = the plan's faces per tile), so keys that differ only in those bits tie and the
+  earlier face wins, and M changes with the tile size and with a plan reused from a larger
+  scene of the same structure. Where more than K faces qualify, such a near-tie at the K-th
+  slot swaps a face of weight ~1e-5 (seen: 4.4e-3 in 2 of 2,304 pixels, sigma 2, K 16).
 """
 
 from __future__ import annotations
@@ -39,10 +44,10 @@ __all__ = ["edge_table", "n_candidates", "tile_candidates", "PACKED_TABLE"]
 
 def edge_table(fs, along: bool = False):
     """Per face, as separate (F,) arrays: edge coefficients (a, b, c) with `e = a x + b y + c`
-    >= 0 inside, top-left flags and 1/|edge| for the three edges, then 1/|A|, the corner depths
-    and validity; with `along`, then per edge (alpha, beta, gamma) with `t = alpha x + beta y +
-    gamma` the position along the edge (0 and 1 at its ends), for the distance to the edge
-    *segment* (soft mode's keys).
+    >= 0 inside, top-left flags and 1/|edge| for the three edges, then 1/|A|, the first corner's
+    depth and the other two's differences to it, and validity; with `along`, then per edge
+    (alpha, beta, gamma) with `t = alpha x + beta y + gamma` the position along the edge (0 and 1
+    at its ends), for the distance to the edge *segment* (soft mode's keys).
 
     Each edge's coefficients are computed from its endpoints in a canonical order (lexicographic
     on (x, y)) and then negated as needed, so two triangles sharing an edge get exactly opposite
@@ -81,7 +86,11 @@ def edge_table(fs, along: bool = False):
         il2 = inv_len * inv_len
         tcols += [ex * il2, ey * il2, -(ax * ex + ay * ey) * il2]
     inv_area = safe_divide(1.0, jnp.abs(signed_area2(x[0], y[0], x[1], y[1], x[2], y[2])))
-    cols += [inv_area, z[0], z[1], z[2], fs["valid"].astype(inv_area.dtype)]
+    # depths as z0 and the differences to it: the plane form `z0 + l1 dz1 + l2 dz2` is exact for
+    # a face of constant depth (a weighted sum with weights that add up to 1 only to rounding
+    # put float32 depths of 0.99999994 at >= 1, past GL_LESS against the cleared 1: 603 of
+    # 2,304 pixels of a quad at 1e7 x near were holes, Mesa draws them all)
+    cols += [inv_area, z[0], z[1] - z[0], z[2] - z[0], fs["valid"].astype(inv_area.dtype)]
     return tuple(cols + tcols) if along else tuple(cols)   # 20 (29) arrays of shape (F,)
 
 
@@ -194,12 +203,12 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
             beyond = safe_divide(jnp.maximum(jnp.maximum(-t, t - 1.0), 0.0), il)
             di2 = di * di + beyond * beyond
             d2 = di2 if d2 is None else jnp.minimum(d2, di2)
-        z0, z1, z2 = d[16], d[17], d[18]
+        z0, dz1, dz2 = d[16], d[17], d[18]
         lc = [jnp.maximum(e, 0.0) for e in es]
         tot = lc[0] + lc[1] + lc[2]
         good = tot > 0
-        z = jnp.where(good, (lc[0] * z0 + lc[1] * z1 + lc[2] * z2)
-                      / jnp.where(good, tot, 1.0), (z0 + z1 + z2) / 3.0)
+        z = z0 + jnp.where(good, (lc[1] * dz1 + lc[2] * dz2) / jnp.where(good, tot, 1.0),
+                           (dz1 + dz2) / 3.0)
         # outside, the distance to the triangle is that to its nearest edge segment (the
         # nearest edge *line* can be much nearer: a thin face's key then overestimated its
         # weight by up to 26 nats and pushed out the face holding most of a pixel's weight).
@@ -235,8 +244,8 @@ def tile_candidates(scene, table, tile_faces, tile_counts, plan_: RasterPlan, ti
                 e = a * X + b * Y + c
                 es.append(e)
                 inside = inside & ((e > 0) | ((e == 0) & (tl > 0)))
-            z0, z1, z2 = d[16][:, None], d[17][:, None], d[18][:, None]
-            z = (es[0] * z0 + es[1] * z1 + es[2] * z2) * d[15][:, None]
+            z0, dz1, dz2 = d[16][:, None], d[17][:, None], d[18][:, None]
+            z = z0 + (es[1] * dz1 + es[2] * dz2) * d[15][:, None]
             zbest, fbest = carry
             take = inside & (z >= 0) & (z < zbest)
             return (jnp.where(take, z, zbest), jnp.where(take, ids[:, None], fbest)), None

@@ -132,9 +132,10 @@ def projection_matrix(v: Any, ctx: Ctx, aspect: float):
         if p["near"] <= 0:
             raise c.at("near").error(f"{p['near']} is not positive",
                                      "give a near plane distance > 0 (gluPerspective)")
-        if p["far"] <= p["near"]:
-            raise c.at("far").error(f"{p['far']} is not beyond near ({p['near']})",
-                                    "give far > near")
+        # (gluPerspective takes far < near too: a reversed depth order; dl.perspective as well)
+        if p["far"] <= 0 or p["far"] == p["near"]:
+            raise c.at("far").error(f"{p['far']} is not positive and distinct from near "
+                                    f"({p['near']})", "give a far plane distance > 0, != near")
         return _perspective(*(np.asarray(x, float) for x in
                               (p["fovy"], aspect, p["near"], p["far"])))
     c = ctx.at("ortho")

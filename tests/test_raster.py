@@ -174,6 +174,25 @@ def test_triangle_through_the_near_plane_is_clipped_per_fragment():
     assert np.isfinite(np.asarray(dl.render(scene))).all()
 
 
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+def test_a_far_quad_at_a_large_depth_to_near_ratio_has_no_holes(mode):
+    """float32, near 1e-4, a screen-filling quad at distance 1000 (window depth 0.99999994 at
+    every corner): the depth interpolated as a weighted sum of the corners' rounded to >= 1 and
+    failed GL_LESS against the cleared 1 at 603 of 2,304 pixels; Mesa draws all of them."""
+    d = 1000.0
+    quad = dl.Mesh(np.asarray([[-0.3 * d, -0.3 * d, -d], [0.3 * d, -0.3 * d, -d],
+                               [0.3 * d, 0.3 * d, -d], [-0.3 * d, 0.3 * d, -d]]),
+                   np.asarray([(0, 1, 2), (0, 2, 3)], np.int32))
+    cam = dl.Camera(view=np.eye(4), projection=dl.perspective(30.0, 1.0, 1e-4, 1e6))
+    scene = cast_floats(dl.Scene(objects=[dl.Object(quad, material=MAT, shading="flat")],
+                                 lights=[LIGHT], camera=cam, width=48, height=48,
+                                 raster=dl.RasterSettings(mode=mode, sigma=0.5, gamma=1e-2)),
+                        jnp.float32)
+    fr = dl.rasterize(scene)
+    assert fr.slot_bary.dtype == jnp.float32
+    assert np.all(np.asarray(fr.face[..., 0]) >= 0)
+
+
 # --- soft mode --------------------------------------------------------------------------------
 
 def _torus_scene(mode, sigma=1.0, gamma=1e-2, size=32, samples=1, shading="gouraud", K=8):

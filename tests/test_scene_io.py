@@ -196,6 +196,14 @@ def test_camera_forms():
     np.testing.assert_allclose(s.camera.view, dl.look_at([1., 2, 3], [0., 0, 0], [0., 0, 1]),
                                atol=1e-15)
     np.testing.assert_allclose(s.camera.projection, dl.perspective(60.0, 2.0, 1.0, 10.0))
+    # far < near is gluPerspective's reversed depth (the API takes it; the file refused it)
+    doc["camera"]["projection"]["perspective"].update(near=10, far=1)
+    np.testing.assert_allclose(scene_from_doc(doc).camera.projection,
+                               dl.perspective(60.0, 2.0, 10.0, 1.0))
+    for far in (0, 10, -1):
+        doc["camera"]["projection"]["perspective"]["far"] = far
+        with pytest.raises(dl.UserError, match="far"):
+            scene_from_doc(doc)
     m = [[1, 0, 0, 7], [0, 1, 0, 8], [0, 0, 1, 9], [0, 0, 0, 1]]   # rows, math order
     s = scene_from_doc({"camera": {"view": m}, "objects": obj})
     np.testing.assert_array_equal(s.camera.view[:3, 3], [7, 8, 9])
