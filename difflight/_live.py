@@ -96,7 +96,8 @@ def live_pixels(fragments: Fragments) -> LivePixels:
 
 def shade_live_channels(scene, fragments: Fragments, terms: SceneTerms, live: LivePixels,
                         effects=None) -> tuple[Array, Array, Array, Array]:
-    """The R, G, B, A of the live pixels as four (P,) arrays (padding rows: the background):
+    """The R, G, B, A of the live pixels as four (P,) arrays (padding rows: meaningless, mask
+    them with `live.valid`):
     `shade_live` unstacked. A residual built channel by channel from these needs no
     transpose of (P, 4) rows (on XLA:CPU the strided copy cost as much as the shading)."""
     if effects is not None and tuple(effects) != terms.effects:
@@ -115,7 +116,7 @@ def shade_live_channels(scene, fragments: Fragments, terms: SceneTerms, live: Li
 
 def shade_live(scene, fragments: Fragments, terms: SceneTerms, live: LivePixels,
                effects=None) -> Array:
-    """(P, 4) RGBA of the live pixels (padding rows: the background), `== image.reshape(-1,
-    4)[live.pixels]` of `shade_terms` (pure: call inside your jit). The materials are applied
-    under the terms' effects (`effects`, if given, must be those)."""
+    """(P, 4) RGBA of the live pixels (padding rows: meaningless, mask them with `live.valid`),
+    `== image.reshape(-1, 4)[live.pixels]` of `shade_terms` (pure: call inside your jit). The
+    materials are applied under the terms' effects (`effects`, if given, must be those)."""
     return jnp.stack(shade_live_channels(scene, fragments, terms, live, effects), axis=-1)

@@ -274,9 +274,10 @@ def visibility(scene, plan: RasterPlan) -> Int[Array, "HS WS K"]:
     if not plan.exact:
         face = eqx.error_if(
             face, overflow | phase_overflow(plan, counts),
-            "rasterize: inside jit the geometry needs more binning room than RasterSettings "
-            "gives (faces_per_tile / tile_pairs / plan); take difflight.plan_for_jit(scene) "
-            "outside jit again, with more headroom")
+            "rasterize: the geometry is traced (inside jit, vmap, checkpoint or scan) and "
+            "needs more binning room than RasterSettings gives (faces_per_tile / tile_pairs / "
+            "plan); take difflight.plan_for_jit(scene) outside the transformation, with more "
+            "headroom if it was taken already")
     return face
 
 
@@ -376,8 +377,9 @@ def rasterize(scene) -> Fragments:
         n_slots = min(geo.raster.slots, face.size)
         face = eqx.error_if(
             face, jnp.count_nonzero(face >= 0) > n_slots,
-            "rasterize: inside jit more candidate slots are filled than RasterSettings.slots; "
-            "take difflight.plan_for_jit(scene) outside jit again, with more headroom")
+            "rasterize: the geometry is traced (inside jit, vmap, checkpoint or scan) and more "
+            "candidate slots are filled than RasterSettings.slots; take "
+            "difflight.plan_for_jit(scene) outside the transformation, with more headroom")
     return _interpolate(geo, face, n_slots, normals, slots)
 
 

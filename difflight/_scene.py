@@ -12,11 +12,21 @@ from typing import Any, Literal
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from ._camera import Camera
 from ._mesh import Mesh
 from ._params import Light, LightModel, Material, _as_float, _check, _check_finite
+
+
+def _as_int(v):
+    """A NumPy integer (e.g. `np.int64(2)` from an array's shape or a loop) as a Python int,
+    for the static sizes; anything else as it is, for the checks to judge."""
+    if isinstance(v, np.integer) or (isinstance(v, np.ndarray) and v.ndim == 0
+                                     and np.issubdtype(v.dtype, np.integer)):
+        return int(v)
+    return v
 
 __all__ = ["Object", "RasterSettings", "Scene"]
 
@@ -102,15 +112,15 @@ class RasterSettings(eqx.Module):
     mode: Literal["soft", "hard"] = eqx.field(default="soft", static=True)
     sigma: Float[Array, ""] = eqx.field(default=1e-4, converter=_as_float)
     gamma: Float[Array, ""] = eqx.field(default=1e-4, converter=_as_float)
-    samples: int = eqx.field(default=1, static=True)
+    samples: int = eqx.field(default=1, static=True, converter=_as_int)
     cull: str = eqx.field(default="none", static=True)
     front_face: str = eqx.field(default="ccw", static=True)
-    candidates: int = eqx.field(default=8, static=True)
-    tile: int = eqx.field(default=8, static=True)
-    faces_per_tile: int | None = eqx.field(default=None, static=True)
-    tile_pairs: int | None = eqx.field(default=None, static=True)
+    candidates: int = eqx.field(default=8, static=True, converter=_as_int)
+    tile: int = eqx.field(default=8, static=True, converter=_as_int)
+    faces_per_tile: int | None = eqx.field(default=None, static=True, converter=_as_int)
+    tile_pairs: int | None = eqx.field(default=None, static=True, converter=_as_int)
     plan: Any = eqx.field(default=None, static=True)
-    slots: int | None = eqx.field(default=None, static=True)
+    slots: int | None = eqx.field(default=None, static=True, converter=_as_int)
 
     def __check_init__(self):
         _one_of("RasterSettings", "mode", self.mode, ("soft", "hard"))
@@ -154,8 +164,8 @@ class Scene(eqx.Module):
     lights: tuple[Light, ...] = eqx.field(converter=_lights)
     camera: Camera
     light_model: LightModel = eqx.field(default_factory=LightModel)
-    width: int = eqx.field(default=256, static=True)
-    height: int = eqx.field(default=256, static=True)
+    width: int = eqx.field(default=256, static=True, converter=_as_int)
+    height: int = eqx.field(default=256, static=True, converter=_as_int)
     background: Float[Array, 4] = eqx.field(default=(0.0, 0.0, 0.0, 0.0), converter=_as_float)
     raster: RasterSettings = eqx.field(default_factory=RasterSettings)
     light_space: tuple[str, ...] | None = eqx.field(default=None, static=True)

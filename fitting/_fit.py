@@ -30,7 +30,9 @@ on a quieter machine (2026-12-16) LM to 1e-4 0.0043 s, steps of 0.52 ms, Adam's 
 **Views.** Each target has a scene: `views[t]` is a `Scene` (the free values are written into
 it at the same paths, everything else is its own: camera, lights, size) or a function
 `scene -> Scene` applied to the scene with the current values (e.g. `lambda s: eqx.tree_at(
-lambda s: s.camera, s, cam2)`). Without `views`, every target is compared with `scene`.
+lambda s: s.camera, s, cam2)`). Without `views`, every target is compared with `scene`. A view
+function is part of the compiled program: define it once, outside a loop of fits (a new
+`lambda` per fit compiles every fit again).
 """
 
 from __future__ import annotations

@@ -17,6 +17,7 @@ the executable (`trace_count("fit")` counts the traces).
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 
 import equinox as eqx
@@ -27,7 +28,11 @@ import optimistix as optx
 
 __all__ = ["solve_loop", "compiled", "ProgressHook", "history_size", "clear_cache"]
 
-_CACHE: dict = {}
+_CACHE: OrderedDict = OrderedDict()
+# At most this many programs are kept (least recently used first out). Functions in the tree
+# (a view given as a `lambda` made anew for each fit) are part of the key, so a loop of such
+# fits compiles every time; unbounded, each kept its program (18 MB) for the process's life.
+CACHE_SIZE = 32
 
 
 def _aval_key(x):
@@ -54,6 +59,7 @@ def compiled(name: str, fun: Callable, tree) -> tuple[Callable, float]:
         raise TypeError(f"cannot cache the compiled {name} program: {e}") from None
     hit = _CACHE.get(key)
     if hit is not None:
+        _CACHE.move_to_end(key)
         return hit, 0.0
 
     def run(leaves):
@@ -70,11 +76,13 @@ def compiled(name: str, fun: Callable, tree) -> tuple[Callable, float]:
         return exe([x for x in jtu.tree_leaves(tree_now) if eqx.is_array(x)])
 
     _CACHE[key] = call
+    while len(_CACHE) > CACHE_SIZE:
+        _CACHE.popitem(last=False)
     return call, seconds
 
 
 def clear_cache() -> None:
-    """Forget every compiled fitting program (they are kept for the life of the process)."""
+    """Forget every compiled fitting program (the `CACHE_SIZE` most recently used are kept)."""
     _CACHE.clear()
 
 

@@ -495,3 +495,20 @@ def test_max_steps_at_a_frozen_optimum_says_so():
     note = _frozen_note(jitter)
     assert "moved by at most 1e-07 of their size in the last 10 steps" in note
     assert _frozen_note(np.concatenate([moving, jitter[:8]])) == ""
+
+
+def test_the_compiled_program_cache_is_bounded(monkeypatch):
+    """Each fit with a fresh `lambda` view compiled a program the cache kept for the process's
+    life (+18 MB a fit); the cache now keeps the most recently used `CACHE_SIZE`."""
+    from fitting import _solve
+
+    monkeypatch.setattr(_solve, "CACHE_SIZE", 3)
+    monkeypatch.setattr(_solve, "_CACHE", type(_solve._CACHE)())
+    x = {"a": jnp.ones(3)}
+    keep, _ = _solve.compiled("t", (first := lambda t: t["a"] * 2.0), x)
+    for k in range(6):
+        _solve.compiled("t", lambda t, k=k: t["a"] + k, x)
+        _, again = _solve.compiled("t", first, x)      # used again: kept, not recompiled
+        assert again == 0.0
+    assert len(_solve._CACHE) == 3
+    np.testing.assert_allclose(keep(x), 2.0)

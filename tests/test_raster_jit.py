@@ -73,7 +73,7 @@ def test_geometry_that_outgrows_the_plan_raises_naming_the_fix():
     # the far plan still fits the far camera inside jit
     np.testing.assert_allclose(np.asarray(render_from(far.camera)), np.asarray(dl.render(far)),
                                atol=1e-12)
-    with pytest.raises(Exception, match="plan_for_jit"):
+    with pytest.raises(Exception, match="traced .inside jit, vmap.*plan_for_jit"):
         jax.block_until_ready(render_from(near_cam))
 
 
@@ -114,3 +114,22 @@ def test_a_zooming_camera_rarely_needs_a_new_binning_plan():
         plans.append(dl.raster_plan(dataclasses.replace(base, camera=cam)))
     changes = sum(a != b for a, b in zip(plans, plans[1:]))
     assert changes <= 4, [(p.faces_per_tile, p.pairs, p.phases) for p in plans]
+
+
+def test_numpy_integers_are_taken_for_the_static_sizes():
+    """`np.int64(24)` (from a shape or a loop) was refused as "must be a positive integer",
+    after equinox's warning about a JAX array set as static."""
+    import warnings
+
+    scene = torus_scene("hard", "flat")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = dl.RasterSettings(mode="hard", samples=np.int64(2), candidates=np.int32(4),
+                              tile=np.int64(8), slots=np.int64(64))
+        s = dataclasses.replace(scene, width=np.int64(24), height=np.asarray(20), raster=r)
+    assert (s.width, s.height, r.samples, r.candidates, r.slots) == (24, 20, 2, 4, 64)
+    assert all(type(v) is int for v in (s.width, s.height, r.samples, r.candidates, r.tile))
+    assert dl.render(s).shape == (20, 24, 4)
+    with pytest.raises(ValueError, match="positive integer"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")          # (equinox's, about a static array)
+        dl.RasterSettings(samples=np.float64(2.0))
