@@ -485,6 +485,15 @@ def fit_sweeps(quick=False, log=print) -> list:
 # --- the whole run, fronts, recommendations, plot ----------------------------------------------
 
 
+def _tag_runs(results, run):
+    """Give every render and fit point of `results` without a "run" the commit `run`."""
+    for scene in (results.get("render") or {}).values():
+        for p in scene.get("points", []):
+            p.setdefault("run", run)
+    for p in results.get("fit") or []:
+        p.setdefault("run", run)
+
+
 def run_sweeps(quick=False, log=print, *, scenes=None, knobs=None, fit=True,
                previous=None) -> dict:
     """Every sweep; returns the JSON-able results (also the notebook's data).
@@ -495,6 +504,10 @@ def run_sweeps(quick=False, log=print, *, scenes=None, knobs=None, fit=True,
     t0, c0 = time.perf_counter(), time.process_time()
     prev = previous or {}
     out = {"meta": {**machine_meta(), "quick": quick}, "render": {}, "fit": None}
+    # every point names the run (its commit) that measured it: times of different runs (other
+    # days, machines, loads) do not compare, and a partial re-run mixes them
+    run = out["meta"].get("git_commit")
+    _tag_runs(prev, prev.get("meta", {}).get("git_commit"))
     for name in (["torus-256"] if quick else list(SCENES)):
         if scenes is not None and name not in scenes:
             out["render"][name] = prev["render"][name]
@@ -502,6 +515,7 @@ def run_sweeps(quick=False, log=print, *, scenes=None, knobs=None, fit=True,
         out["render"][name] = render_sweeps(name, quick, log, knobs,
                                             prev.get("render", {}).get(name))
     out["fit"] = fit_sweeps(quick, log) if fit or not prev else prev["fit"]
+    _tag_runs(out, run)
     out["recommended"] = recommend(out)
     out["meta"]["total_s"] = time.perf_counter() - t0
     out["meta"]["cpu_s"] = time.process_time() - c0
@@ -632,12 +646,12 @@ def plot_pareto(results, path):
             for ki, knob in enumerate(knobs):
                 kp = [p for p in pts if p["knob"] == knob and p.get(y) is not None]
                 if kp:
-                    ax.scatter([p[x] for p in kp], [max(p[y], 1e-9) for p in kp],
+                    ax.scatter([p[x] for p in kp], [max(p[y], 1e-16) for p in kp],
                                marker=markers[ki % len(markers)], s=28, alpha=0.75,
                                color=f"C{ki}", label=knob if si == 0 else None,
                                facecolors="none" if si else None)
             fr = pareto_front(pts, x, y)
-            ax.plot([p[x] for p in fr], [max(p[y], 1e-9) for p in fr], "-",
+            ax.plot([p[x] for p in fr], [max(p[y], 1e-16) for p in fr], "-",
                     drawstyle="steps-post", color="k" if si == 0 else "gray", lw=1,
                     label=f"front: {name}" + (" (filled)" if si == 0 else " (open)"))
             ax.set(xscale="log", yscale="log", xlabel=x.replace("_", " ") + " (ms)",

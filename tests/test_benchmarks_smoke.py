@@ -61,4 +61,6 @@ def test_quick_sweeps_structure_and_convergence(quick):
     assert all(a["ms_forward"] <= b["ms_forward"] and a["rmse"] > b["rmse"]
                for a, b in zip(front, front[1:], strict=False))
     assert set(res["recommended"]) == {"preview", "default", "exact"}
+    # every point names the run that measured it (a partial re-run mixes runs)
+    assert all(p["run"] == res["meta"]["git_commit"] for p in r["points"] + res["fit"])
     assert png.stat().st_size > 10_000
