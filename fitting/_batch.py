@@ -35,6 +35,7 @@ from jax.sharding import PartitionSpec as P
 
 from difflight._tracing import count_trace
 
+from . import _fit
 from ._fit import (
     _PLAN_HEADROOM,
     RMS_TOL,
@@ -50,6 +51,7 @@ from ._fit import (
     solver_for,
     warm_core,
 )
+from ._hard_edge import refine
 from ._result import FitResult
 from ._solve import ProgressHook, compiled, history_size
 from ._solvers import is_least_squares, make_solver
@@ -164,9 +166,9 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
               rtol: float | None = None, atol: float | None = None, max_steps: int = 100,
               masks=None, weights=None, views=None, progress: Callable | None = None,
               warm_start: bool | str = True, learning_rate: float = 1e-2,
-              spot_softness: float | None = None, rms_tol: float | None = RMS_TOL,
-              noise: float | None = NOISE_8BIT, uncertainty: bool = True, devices=None,
-              backend=None) -> BatchFitResult:
+              spot_softness: float | None = None, refine_hard_edge: bool = True,
+              rms_tol: float | None = RMS_TOL, noise: float | None = NOISE_8BIT,
+              uncertainty: bool = True, devices=None, backend=None) -> BatchFitResult:
     """Fit B independent items at once (same structure), sharded over `devices`.
 
     **Arguments** (as `fit`, per item):
@@ -177,6 +179,8 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
       images (one per view; `views` is shared by all items).
     - `masks`, `weights`: None or a list of B entries, each what `fit` takes.
     - `devices`: the devices to spread the batch over (default: all local devices).
+    - `refine_hard_edge`: as `fit`'s; an item whose spot edge was softened gets its hard-edged
+      solves one by one (`fitting.fit`) after the batch.
     - `progress(step, loss, elapsed)`: called after each step of each item that is still
       running, with that item's step number and loss (scalars; the items' calls interleave,
       in no stated order, and carry no item index).
@@ -293,10 +297,18 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
     results = []
     for b in range(B):
         ob = {k: v[b] for k, v in out.items()}
-        results.append(build_result(problems[b], ob, solver_name=solver_name, rms_tol=rms_tol,
-                                    noise=noise, compile_time=compile_time,
-                                    solve_time=solve_time, warm_time=warm_time,
-                                    scene=scene_list[b], views=views,
-                                    compressed=is_compressed(opt, problems[b])))
+        r = build_result(problems[b], ob, solver_name=solver_name, rms_tol=rms_tol,
+                         noise=noise, compile_time=compile_time, solve_time=solve_time,
+                         warm_time=warm_time, scene=scene_list[b], views=views,
+                         compressed=is_compressed(opt, problems[b]))
+        if r.spot_softness > 0 and refine_hard_edge:     # as `fit` does (`_hard_edge`)
+            def again(sc, vw, specs, b=b):
+                return _fit.fit(sc, items[b], specs, solver, rtol=rtol, atol=atol,
+                                max_steps=max_steps, masks=masks_l[b], weights=weights_l[b],
+                                views=vw, warm_start=False, learning_rate=learning_rate,
+                                spot_softness=_fit._HARD_EDGE, rms_tol=rms_tol, noise=noise,
+                                uncertainty=uncertainty, backend=backend)
+            r = refine(r, problems[b], again, r.spot_softness, rms_tol)
+        results.append(r)
     return BatchFitResult(results=results, compile_time=compile_time, solve_time=solve_time,
                           devices=n_dev, sharding=sharding, output_devices=out_devices)

@@ -141,3 +141,21 @@ def test_views_errors_name_the_view():
         fitting.fit(s, [z, z], ["lights[0].diffuse"], views=[None, dark], backend=be)
     with pytest.raises(ValueError, match=r"views\[1\] is a int"):
         fitting.fit(s, [z, z], views=[None, 3], backend=be)
+
+
+def test_spot_items_get_the_hard_edged_solve_as_fit_does():
+    """fit_batch built its results from the soft-edged solve alone, so a spot fit gave other
+    values than `fit` (from the truth: 0.35 degrees off in direction)."""
+    at = np.array([0.9, -1.2, 1.5])
+    aim = -at / np.linalg.norm(at)
+    d = (aim + [0.05, 0.0, 0.03]) / np.linalg.norm(aim + [0.05, 0.0, 0.03])
+    light = dl.Light.spot(at, d, 25.0, 10.0, diffuse=(1, 1, 1, 1), specular=(1, 1, 1, 1))
+    truth = sphere_scene(lights=[light], n=48)
+    free = ["lights[0].spot_direction", "lights[0].spot_cutoff", "lights[0].spot_exponent"]
+    tgt = np.asarray(dl.render(truth))
+    one = fitting.fit(truth, tgt, free=free, warm_start=False, max_steps=200)
+    batch = fitting.fit_batch(truth, [tgt, tgt], free=free, warm_start=False, max_steps=200)
+    for r in batch.results:
+        assert r.refined_hard_edge and r.success and r.rms < 1e-9, r.summary()
+        for path, v in one.values.items():
+            np.testing.assert_allclose(r.values[path], v, rtol=1e-9, atol=1e-12, err_msg=path)
