@@ -44,13 +44,20 @@ def _as_float(x) -> Array:
     """`x` as a floating JAX array with a *strong* dtype.
 
     Python numbers would give weakly typed arrays, and a scene whose leaves change from weak to
-    strong types (e.g. after a fit) would recompile every program for nothing.
+    strong types (e.g. after a fit) would recompile every program for nothing. Half precision
+    (float16, bfloat16) becomes float32: depth and edge functions need more than its 8-11
+    mantissa bits (a float16 torus put the wrong face in front at 6 of 576 pixels, bfloat16 at
+    48, up to 1.0 off).
     """
     if isinstance(x, jax.core.Tracer):
-        return x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(jnp.result_type(float))
+        if not jnp.issubdtype(x.dtype, jnp.floating):
+            return x.astype(jnp.result_type(float))
+        return x.astype(jnp.float32) if jnp.finfo(x.dtype).bits < 32 else x
     a = jnp.asarray(x)
     if not jnp.issubdtype(a.dtype, jnp.floating):
         a = a.astype(jnp.result_type(float))
+    elif jnp.finfo(a.dtype).bits < 32:
+        a = a.astype(jnp.float32)
     elif a.weak_type:
         a = jnp.asarray(a, dtype=a.dtype)
     return a

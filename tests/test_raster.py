@@ -518,3 +518,19 @@ def test_fragments_per_slot_and_the_phong_gbuffer(mode):
     assert gouraud_fr.gbuffer == (False,) and gouraud_fr.slot_eye is None
     np.testing.assert_allclose(np.asarray(dl.shade_fragments(phong, gouraud_fr)),
                                np.asarray(dl.shade_fragments(phong, fr)), atol=2e-6)
+
+
+@pytest.mark.parametrize("half", [jnp.float16, jnp.bfloat16])
+def test_half_precision_geometry_is_rasterised_in_float32(half):
+    """A bfloat16 scene (cast leaf by leaf) put the wrong face in front at 48 of 576 pixels of
+    a torus, up to 1.0 off; the constructors took float16 as it was. Both now widen to float32
+    (the inputs' own rounding stays: compared with the same rounded values in float32)."""
+    m = dl.Mesh(np.asarray(dl.torus(1.0, 0.4, 8, 4).vertices).astype(np.float16),
+                dl.torus(1.0, 0.4, 8, 4).faces)
+    assert m.vertices.dtype == jnp.float32
+    scene = _torus_scene("hard", size=24)
+    rounded = cast_floats(cast_floats(scene, half), jnp.float32)
+    a = dl.render(cast_floats(scene, half))
+    assert a.dtype == jnp.float32
+    np.testing.assert_array_equal(np.asarray(dl.rasterize(cast_floats(scene, half)).face),
+                                  np.asarray(dl.rasterize(rounded).face))
