@@ -485,8 +485,15 @@ def fit_sweeps(quick=False, log=print) -> list:
 # --- the whole run, fronts, recommendations, plot ----------------------------------------------
 
 
+def run_id(meta: dict):
+    """The run a results file's `meta` describes: its commit and start time (UTC), e.g.
+    "cd98508@1217T112005"; the commit alone in files written before runs had ids (two runs of
+    one commit, on two machines, were then one run)."""
+    return meta.get("run") or meta.get("git_commit")
+
+
 def _tag_runs(results, run):
-    """Give every render and fit point of `results` without a "run" the commit `run`."""
+    """Give every render and fit point of `results` without a "run" the run id `run`."""
     for scene in (results.get("render") or {}).values():
         for p in scene.get("points", []):
             p.setdefault("run", run)
@@ -504,10 +511,11 @@ def run_sweeps(quick=False, log=print, *, scenes=None, knobs=None, fit=True,
     t0, c0 = time.perf_counter(), time.process_time()
     prev = previous or {}
     out = {"meta": {**machine_meta(), "quick": quick}, "render": {}, "fit": None}
-    # every point names the run (its commit) that measured it: times of different runs (other
-    # days, machines, loads) do not compare, and a partial re-run mixes them
-    run = out["meta"].get("git_commit")
-    _tag_runs(prev, prev.get("meta", {}).get("git_commit"))
+    # every point names the run (commit and start time) that measured it: times of different
+    # runs (other days, machines, loads) do not compare, and a partial re-run mixes them
+    run = f"{out['meta'].get('git_commit')}@{time.strftime('%m%dT%H%M%S', time.gmtime())}"
+    out["meta"]["run"] = run
+    _tag_runs(prev, run_id(prev.get("meta", {})))
     for name in (["torus-256"] if quick else list(SCENES)):
         if scenes is not None and name not in scenes:
             out["render"][name] = prev["render"][name]

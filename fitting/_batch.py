@@ -201,8 +201,10 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
     solver_name = solver if isinstance(solver, str) else type(solver).__name__
     masks_l = [None] * B if masks is None else list(masks)
     # a number weights every item alike, as in `fit`
-    weights_l = ([None] * B if weights is None else [weights] * B
-                 if isinstance(weights, numbers.Real) or np.ndim(weights) == 0
+    # (a list first: np.ndim of [None, array] raises NumPy's "inhomogeneous shape")
+    weights_l = ([None] * B if weights is None else list(weights)
+                 if isinstance(weights, list | tuple)
+                 else [weights] * B if isinstance(weights, numbers.Real) or np.ndim(weights) == 0
                  else list(weights))
     if len(masks_l) != B or len(weights_l) != B:
         raise ValueError("fit_batch: give one mask and one weight entry per item")

@@ -68,7 +68,7 @@ from ._solvers import (
 )
 from ._sparse_jac import channel_pattern, sparse_normal_equations
 from ._truncation import truncation_warning
-from ._uncertainty import NOISE_8BIT, analyse, noise_threshold
+from ._uncertainty import NOISE_8BIT, NULL_RTOL, analyse, noise_threshold
 from ._views import target_scenes
 from ._warmstart import SATURATED as _SATURATED
 from ._warmstart import compressed_warm_start
@@ -178,12 +178,14 @@ def _per_target(x, n: int, what: str) -> list:
     """One entry per target: None, a number for all, a list, or a stacked (T, ...) array."""
     if x is None:
         return [None] * n
-    if np.isscalar(x) or np.ndim(x) == 0:        # a number, a NumPy / JAX scalar or 0-d array
-        return [x] * n
     if isinstance(x, list | tuple):
+        # (first: np.ndim of [None, mask] or of masks of two sizes raises NumPy's
+        # "inhomogeneous shape")
         if len(x) != n:
             raise ValueError(f"{what}: got {len(x)} for {n} targets; give one per target")
         return list(x)
+    if np.isscalar(x) or np.ndim(x) == 0:        # a number, a NumPy / JAX scalar or 0-d array
+        return [x] * n
     a = np.asarray(x)
     if n == 1:
         # one target: its entry, or a stack of one ((1, H, W) masks, (1, H, W, C) weights)
@@ -429,6 +431,13 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
              (jnp.broadcast_to(w, tg.shape).reshape(-1, tg.shape[-1])[lv.pixels]
               * lv.valid[:, None]).T) for tg, w, lv in zip(tgts, wts, lives, strict=True))
         data["live"] = tuple(lives)
+        if not any(bool(jnp.any(w != 0)) for _, w in data["live_rows"]):
+            # visibility is fixed on this path: the pixels no object covers show the
+            # background whatever the free parameters (before: "converged" in one step, every
+            # parameter "undetermined" and advice to add light setups)
+            raise ValueError("the masks and weights keep only pixels no object covers (they "
+                             "show the background whatever the material): unmask some of the "
+                             "object's pixels or give them non-zero weights")
         data["dead_rss"] = jnp.asarray(sum(
             _dead_rss(f, lv, tg, w, bg)
             for f, lv, tg, w, bg in zip(frags, lives, tgts, wts, backgrounds, strict=True)),
@@ -826,11 +835,15 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
         stderr, und, sigma = unc.stderr, unc.undetermined, unc.sigma
         warnings += unc.warnings()
         combos = [c[0] for c in unc.combinations]
+        # a field alone whose every change leaves the render as it is (not a product of
+        # fields that only trade against each other, as a light's colour and an albedo do)
+        s_max = float(np.max(unc.singular_values, initial=0.0))
+        dead = any(len(f) == 1 and s_ <= NULL_RTOL * s_max for f, _, s_, _ in unc.combinations)
         sv = unc.singular_values
     else:
         stderr = np.full(x.shape, np.nan)
         und = np.zeros(x.shape, bool)
-        sigma, combos, sv = float("nan"), [], np.zeros(0)
+        sigma, combos, sv, dead = float("nan"), [], np.zeros(0), False
     rows, bound_hits, j = [], [], 0
     for p, x0p, xp in zip(params, problem.x0, xs, strict=True):
         hits = F.at_bound(p, xp)
@@ -846,7 +859,7 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
                         + " (the standard error ignores the bound)")
     if not success and name not in ("target_not_reached",):
         warnings.append(f"the solver did not converge: {message}")
-    if combos and not success:
+    if dead and not success:
         warnings.append("the fit did not succeed and some parameters do not change the render "
                         "where it ended: the start may be where they have no effect (a light "
                         "inside the object or turned away, every attenuation factor 0); "

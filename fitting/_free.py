@@ -472,6 +472,11 @@ def to_internal(params: Sequence[FreeParam], x0: Sequence[np.ndarray], dtype):
             zs.append(np.zeros(2))
             consts.append(dict(d0=d0, basis=tangent_basis(d0), r=jnp.asarray(r, dtype)))
             continue
+        if p.path.endswith(".spot_cutoff") and np.all(x == 180.0):
+            raise ValueError(f"{p.path} is 180 (GL's value for a light that is not a spot); "
+                             "a spot cutoff is fitted in [0, 90]: give the light a start "
+                             "cutoff there (e.g. 45 degrees), or leave it out of the free "
+                             "parameters")
         if np.any(x < p.lo) or np.any(x > p.hi):
             raise ValueError(f"the start value of {p.path} = {x.tolist()} is outside its range "
                              f"{p.bound_text}; start inside it")

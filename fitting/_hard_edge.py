@@ -34,10 +34,11 @@ __all__ = ["refine", "free_specs"]
 
 def free_specs(scene, p) -> list[str] | None:
     """Path strings that `parse_free` turns into `p` again (its components), or None."""
-    if p.kind == "direction" or len(p.components) <= 1:
+    if p.kind == "direction" or not p.labels:      # a unit vector, or a scalar
         specs = [p.path]
-    else:
-        specs = [f"{p.path}[{k}]" for k in p.components]
+    else:      # each component: `[k]` of a vector (`.r` is `[0]`), a matrix entry's `[i,j]`
+        specs = [p.path + (lab if lab.startswith("[") else f"[{k}]")
+                 for k, lab in zip(p.components, p.labels, strict=True)]
     try:
         back = F.parse_free(scene, specs)
     except ValueError:
@@ -47,6 +48,7 @@ def free_specs(scene, p) -> list[str] | None:
     return specs
 
 
+_AT_BOUND = "at a bound of its range: "    # (`fit`'s warning, listing the components)
 _ROUNDS = 4    # hard-edged solves, each after the cutoffs' polish on the last one's values
 
 
@@ -118,7 +120,10 @@ def refine(first, problem, fit_again, softness: float, rms_tol):
             continue
         s = free_specs(first.scene, p)
         if s is None:              # (a selection `parse_free` cannot spell back)
-            return first
+            return dataclasses.replace(first, warnings=list(first.warnings) + [
+                f"{p.path}: this selection of components could not be solved again with "
+                "GL's hard cone edge; the values are the soft edge's optimum (free the whole "
+                "field, or pass refine_hard_edge=False to silence this)"])
         specs += s
     cut = [p for p in st.params if p.keys[-1] == "spot_cutoff"]
     cut_values = {p.path: first.values[p.path] for p in cut}
@@ -162,7 +167,18 @@ def refine(first, problem, fit_again, softness: float, rms_tol):
     name, message, success = second.result, second.message, second.success
     if name == "target_not_reached" and rms_tol is not None and rms <= rms_tol:
         name, message, success = "converged", result_message(second.code), True
-    cut_warnings = [w for w in first.warnings if "spot_cutoff" in w and "interval" in w]
+    # the cutoffs are not free in the hard-edged solves: what the first fit found about them
+    # (undetermined, the interval GL renders alike) stands, their bounds are the polish's
+    cut_paths = [p.path for p in cut]
+    cut_warnings = [w for w in first.warnings if any(c in w for c in cut_paths)
+                    and not w.startswith(_AT_BOUND)]
+    cut_hits = [f"{nm} = {x[k]:g}" for p, x in zip(st.params, xs, strict=True) if p in cut
+                for k, nm in enumerate(p.component_names) if F.at_bound(p, x)[k]]
+    if cut_hits:
+        cut_warnings.append(_AT_BOUND + ", ".join(cut_hits)
+                            + " (the standard error ignores the bound)")
+    undetermined = [u for u in first.undetermined if any(c in u for c in cut_paths)]
+    undetermined += [u for u in second.undetermined if u not in undetermined]
     runs = [first] + [r[0] for r in rounds]
     phist = [first.param_history] + [_history(st.params, r, x) for r, x, _ in rounds]
     return dataclasses.replace(
@@ -174,5 +190,6 @@ def refine(first, problem, fit_again, softness: float, rms_tol):
         prepare_time=sum(r.prepare_time for r in runs),
         history=np.concatenate([r.history for r in runs]),
         param_history=np.concatenate([h for h in phist if h.size] or [phist[-1]]),
-        warnings=cut_warnings + list(second.warnings), free=first.free,
+        warnings=cut_warnings + list(second.warnings), undetermined=undetermined,
+        free=first.free,
         spot_softness=softness, refined_hard_edge=True)

@@ -40,11 +40,11 @@ import numpy as np
 
 from ._free import FreeParam
 
-__all__ = ["Uncertainty", "analyse", "noise_threshold", "residual_sigma", "NOISE_8BIT"]
+__all__ = ["Uncertainty", "analyse", "noise_threshold", "residual_sigma", "NOISE_8BIT", "NULL_RTOL"]
 
 NOISE_8BIT = 1.0 / (255.0 * np.sqrt(12.0))
 _SHARE = 0.3
-_NULL_RTOL = 1e-12   # singular values below this times the largest are exact nulls (rounding)
+NULL_RTOL = 1e-12   # singular values below this times the largest are exact nulls (rounding)
 
 
 @dataclasses.dataclass
@@ -69,6 +69,14 @@ class Uncertainty:
 
     def warnings(self) -> list[str]:
         out = list(self.notes)
+        if self.singular_values.size and not np.any(self.singular_values):
+            # no pixel moves at all: one cause, not one "add light setups" per field
+            return out + ["no compared pixel depends on any free parameter (the Jacobian is "
+                          "zero at the solution: the masks or weights may keep only pixels "
+                          "no object covers, the object may be off-screen or hidden, or the "
+                          "free lights light nothing the targets show), so nothing is "
+                          "determined and every standard error is inf; compare pixels the "
+                          "object covers, check the camera, or start the lights elsewhere"]
         for fields, comps, s, _ in self.combinations:
             what = " x ".join(fields)
             listed = ", ".join(comps[:_LISTED])
@@ -134,7 +142,7 @@ def analyse(R: np.ndarray, G: np.ndarray, scales: np.ndarray, rss: float, m: int
     threshold = noise_threshold(rss, m, n, noise)
     if threshold == 0.0:
         threshold = 1e-12 * (s[0] if s.size else 1.0)
-    null = _NULL_RTOL * (s[0] if s.size else 1.0)
+    null = NULL_RTOL * (s[0] if s.size else 1.0)
     s_eff = np.maximum(s, null)
     s_eff = np.where(s_eff > 0, s_eff, 1.0)
     # (share * threshold / s)^2 per direction and coordinate: summed over the directions, the

@@ -62,5 +62,34 @@ def test_quick_sweeps_structure_and_convergence(quick):
                for a, b in zip(front, front[1:], strict=False))
     assert set(res["recommended"]) == {"preview", "default", "exact"}
     # every point names the run that measured it (a partial re-run mixes runs)
-    assert all(p["run"] == res["meta"]["git_commit"] for p in r["points"] + res["fit"])
+    run = res["meta"]["run"]
+    assert run.startswith(f"{res['meta']['git_commit']}@") and avt.run_id(res["meta"]) == run
+    assert all(p["run"] == run for p in r["points"] + res["fit"])
     assert png.stat().st_size > 10_000
+
+
+def test_a_partial_rerun_of_the_same_commit_is_another_run(monkeypatch):
+    """Points were tagged with the commit alone, so a re-run of one commit on another machine
+    or load merged with the earlier run (the notebook keyed runs on the commit)."""
+    sys.path.insert(0, BENCH)
+    try:
+        import accuracy_vs_time as avt
+    finally:
+        sys.path.remove(BENCH)
+    monkeypatch.setattr(avt, "recommend", lambda results: {})
+    old_meta = dict(avt.machine_meta(), quick=True)            # a file from before run ids
+    prev = {"meta": old_meta, "render": {"torus-256": {"points": [{"knob": "k"}]}},
+            "fit": [{"knob": "solver"}]}
+    out = avt.run_sweeps(quick=True, log=lambda s: None, previous=prev, scenes=[], fit=False)
+    first = avt.run_id(out["meta"])
+    assert first != avt.run_id(old_meta) == old_meta["git_commit"]
+    assert first.startswith(f"{old_meta['git_commit']}@")
+    # the earlier points keep the commit they were measured at
+    assert [p["run"] for p in out["render"]["torus-256"]["points"]] == [old_meta["git_commit"]]
+    assert [m.get("run") for m in out["meta"]["earlier_runs"]] == [None]
+    # a second re-run of the same commit a second later is a third run
+    import time
+    time.sleep(1.1)
+    again = avt.run_sweeps(quick=True, log=lambda s: None, previous=out, scenes=[], fit=False)
+    ids = {avt.run_id(m) for m in [*again["meta"]["earlier_runs"], again["meta"]]}
+    assert len(ids) == 3

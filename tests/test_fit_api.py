@@ -126,6 +126,10 @@ def test_start_outside_bounds_or_nan_is_refused():
     big = eqx.tree_at(lambda s: s.lights[0].diffuse, s, jnp.asarray([-0.5, 1.0, 1.0, 1.0]))
     with pytest.raises(ValueError, match="outside its range >= 0"):
         fitting.fit(big, tgt, free=["lights[0].diffuse"], backend=points_backend())
+    # GL's default cutoff 180 (not a spot): say so, not just "outside [0, 90]"
+    with pytest.raises(ValueError, match="spot_cutoff is 180 \\(GL's value for a light that is "
+                                         "not a spot\\).*e.g. 45 degrees"):
+        fitting.fit(s, tgt, free=["lights[0].spot_cutoff"], backend=points_backend())
 
 
 def test_bad_targets_and_options():
@@ -350,6 +354,31 @@ def test_a_zero_d_array_weight_is_a_number_for_every_target(points_target):
         np.testing.assert_allclose(r.param_history[-1], base.param_history[-1], rtol=1e-6)
 
 
+def test_a_product_ambiguity_on_a_noisy_target_names_no_dead_start(points_target):
+    """Light colour x albedo on a noisy target ("target_not_reached"): the ambiguity is named,
+    and the warning that the start may be where the parameters have no effect is not (it
+    fired for any undetermined combination of a fit that did not succeed)."""
+    noisy = points_target + np.random.default_rng(0).normal(0, 0.02, points_target.shape)
+    r = fitting.fit(sphere_scene(WRONG), noisy, free=["material.diffuse", "lights[0].diffuse"],
+                    backend=points_backend(), rms_tol=1e-3)
+    assert not r.success
+    assert any("lights[0].diffuse x objects[0].material.diffuse" in w for w in r.warnings)
+    assert not any("the start may be where" in w for w in r.warnings), r.warnings
+
+
+def test_mask_and_weight_lists_with_none_entries(points_target):
+    """A list holding None for one target (what the CLI passes for a target without alpha)
+    raised NumPy's "inhomogeneous shape" error (np.ndim of the list ran first)."""
+    m = np.ones((32, 32), bool)
+    base = fitting.fit(sphere_scene(WRONG), [points_target, points_target],
+                       backend=points_backend())
+    for kw in (dict(masks=[None, m]), dict(weights=[None, np.ones((32, 32))]),
+               dict(weights=[1.0, np.ones((32, 32))])):
+        r = fitting.fit(sphere_scene(WRONG), [points_target, points_target],
+                        backend=points_backend(), **kw)
+        np.testing.assert_allclose(r.param_history[-1], base.param_history[-1], rtol=1e-9)
+
+
 def test_weights_of_rows_no_parameter_moves_change_no_verdict():
     """The noise floor scales with the weights of the informative rows only. Before, it took
     the RMS of every non-zero weight, so weighting the background (rows no material moves)
@@ -391,6 +420,30 @@ def test_nothing_left_to_compare_is_refused(points_target):
     for kw in (dict(masks=np.zeros((32, 32), bool)), dict(weights=0.0)):
         with pytest.raises(ValueError, match="leave no pixel to compare"):
             fitting.fit(sphere_scene(WRONG), points_target, backend=points_backend(), **kw)
+
+
+def test_a_mask_of_background_only_is_refused_or_named():
+    """A mask that keeps only pixels no object covers: with the visibility cached (material
+    free) a clear error before anything is solved; with a light free, one warning naming the
+    zero Jacobian. Before: "converged" in one step, every parameter undetermined, and one
+    warning per field advising another light setup."""
+    s = sphere_scene(PLASTIC, n=16)
+    target = np.asarray(dl.render(s))
+    background = target[..., 3] == 0
+    assert background.any() and not background.all()
+    with pytest.raises(ValueError, match="keep only pixels no object covers"):
+        fitting.fit(with_material(s, WRONG), target, masks=background)
+    # the object's pixels (even one) are enough to pass the check
+    one = background.copy()
+    one[np.argwhere(~background)[0][0], np.argwhere(~background)[0][1]] = True
+    r = fitting.fit(with_material(s, WRONG), target, masks=one, max_steps=1, warm_start=False,
+                    rms_tol=None)
+    assert not any("no compared pixel" in w for w in r.warnings)
+    r = fitting.fit(s, target, masks=background, free=["lights[0].position"], max_steps=3,
+                    rms_tol=None)
+    assert all(r.undetermined and np.isinf(r.stderr) for r in r.parameters)
+    (w,) = [w for w in r.warnings if "no compared pixel depends on any free parameter" in w]
+    assert not any("Add targets" in w for w in r.warnings)
 
 
 def test_an_undetermined_mesh_is_named_in_a_short_warning():

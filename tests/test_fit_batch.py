@@ -130,6 +130,10 @@ def test_bad_batch_arguments_get_one_line_errors_and_iterators_work():
     # a 0-d weight array weights every item (a TypeError: iteration over a 0-d array)
     r = fitting.fit_batch(sphere_scene(WRONG), [z, z], weights=np.array(2.0), **kw)
     assert len(r) == 2
+    # a list with a None entry (NumPy's "inhomogeneous shape" error before)
+    r = fitting.fit_batch(sphere_scene(WRONG), [z, z], weights=[None, np.ones((32, 32))],
+                          **kw)
+    assert len(r) == 2
 
 
 def test_views_errors_name_the_view():

@@ -110,7 +110,10 @@ def test_a_gl_target_fitted_from_the_truth_stays_there():
     direction 0.35 degrees and the exponent to 9.82 +- 0.01, 'converged', while the truth
     renders the target exactly. The hard-edged solve after it comes back to the truth."""
     truth = _spot_scene(SPOT_DIR, 25.0, 10.0)
-    r = fitting.fit(truth, dl.render(truth), free=SPOT_FREE, warm_start=False, max_steps=200)
+    # one component of a colour free too: its selection was not spelt back for the hard-edged
+    # solve, which was skipped without a word (refined_hard_edge False, RMS 2.4e-4)
+    r = fitting.fit(truth, dl.render(truth), free=SPOT_FREE + ["material.diffuse.r"],
+                    warm_start=False, max_steps=200)
     assert r.success and r.refined_hard_edge and r.spot_softness > 0, r.summary()
     assert r.rms < 1e-9
     assert _angle_deg(r.value("lights[0].spot_direction"), SPOT_DIR) < 1e-6
@@ -134,13 +137,19 @@ def test_a_free_direction_of_a_spot_with_exponent_0_moves_on_a_soft_edge():
                     spot_softness=1e-3)
 
 
-def test_cone_edge_outside_the_image_leaves_the_cutoff_undetermined():
+@pytest.mark.parametrize("start_dir", [SPOT_DIR, START_DIR], ids=["true dir", "wrong dir"])
+def test_cone_edge_outside_the_image_leaves_the_cutoff_undetermined(start_dir):
     """A cone wider than the sphere: no pixel sees its edge, so the cutoff is not determined."""
     tgt = dl.render(_spot_scene(SPOT_DIR, 60.0, 10.0))
-    r = fitting.fit(_spot_scene(SPOT_DIR, 70.0, 3.0), tgt, free=SPOT_FREE,
+    r = fitting.fit(_spot_scene(start_dir, 70.0, 3.0), tgt, free=SPOT_FREE,
                     spot_softness=SOFTNESS, warm_start=False, max_steps=200)
     rows = {p.name: p for p in r.parameters}
     assert rows["lights[0].spot_cutoff"].undetermined
+    # ... and says so after the hard-edged solve too (its warning and `undetermined` entry
+    # were the second solve's, which holds the cutoff: a row "undetermined", no warning)
+    assert r.refined_hard_edge == (start_dir is START_DIR)
+    assert any(u == ("lights[0].spot_cutoff",) for u in r.undetermined), r.undetermined
+    assert any("do not determine lights[0].spot_cutoff" in w for w in r.warnings), r.warnings
     assert not rows["lights[0].spot_exponent"].undetermined
     np.testing.assert_allclose(r.value("lights[0].spot_exponent"), 10.0, rtol=1e-4)
 
@@ -234,3 +243,18 @@ def _move_camera(cam):
     def move(scene):
         return eqx.tree_at(lambda s: s.camera, scene, cam)
     return move
+
+
+def test_selections_are_spelt_back_for_the_hard_edged_solve():
+    """`free_specs` turns a parsed selection back into paths that parse to it again."""
+    from fitting import _free as F
+    from fitting._hard_edge import free_specs
+    s = _spot_scene(SPOT_DIR, 25.0, 10.0)
+    for spec in (["material.diffuse.r"], ["lights[0].position[2]"], ["objects[0].transform[0,3]"],
+                 ["lights[0].spot_direction[0]"], ["lights[0].spot_direction"],
+                 ["material.shininess"], ["material.diffuse[0]", "material.diffuse[2]"],
+                 ["objects[0].transform"], ["material.diffuse"]):
+        (p,) = F.parse_free(s, spec)
+        back = free_specs(s, p)
+        assert back is not None, spec
+        assert F.parse_free(s, back) == (p,), (spec, back)
