@@ -430,12 +430,26 @@ MORE_BAD_CASES = [
 ]
 
 
+# the cases run through the installed console script too (each pays JAX's start-up, ~3 s)
+_SUBPROCESS = (0, 3, 5, 9, 13, 14)
+
+
 def test_bad_input_is_one_line_and_writes_nothing(bad_dir):
+    cases = [BAD_FIT_CASES[i] for i in _SUBPROCESS]
     before = snapshot(bad_dir)
-    runs = run_many([["fit-material", *args] for args, _ in BAD_FIT_CASES], cwd=bad_dir)
-    for r, (_, words) in zip(runs, BAD_FIT_CASES, strict=True):
+    runs = run_many([["fit-material", *args] for args, _ in cases], cwd=bad_dir)
+    for r, (_, words) in zip(runs, cases, strict=True):
         assert_bad_input(r, *words)
     assert snapshot(bad_dir) == before          # inputs untouched, nothing written
+
+
+def test_bad_input_in_process(bad_dir, capsys, monkeypatch):
+    """Every case of BAD_FIT_CASES through `main()` in this process (the same checks)."""
+    monkeypatch.chdir(bad_dir)
+    before = snapshot(bad_dir)
+    for args, words in BAD_FIT_CASES:
+        assert_main_refuses(main, args, capsys, *words)
+    assert snapshot(bad_dir) == before
 
 
 @pytest.mark.parametrize("args,words", MORE_BAD_CASES,

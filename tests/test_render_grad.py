@@ -14,28 +14,34 @@ H = 1e-6
 
 def _scene(theta, sigma=1.0, gamma=0.05, size=16):
     """Two overlapping objects (a Phong sphere in front of a Gouraud torus) from parameters
-    theta = [eye (3), light position (3), sphere diffuse rgb (3), shininess, sphere offset (3)].
+    theta = [eye (3), light position (3), sphere diffuse rgb (3), shininess, sphere offset (3),
+    fovy, look-at target x, light diffuse g, sphere specular r, sphere ambient b].
     """
     eye, light_pos, diffuse, shininess, offset = (theta[0:3], theta[3:6], theta[6:9],
                                                   theta[9], theta[10:13])
-    cam = dl.Camera.look_at(eye, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), fovy=50.0)
+    fovy, target_x, light_g, ks_r, ka_b = theta[13:18]
+    cam = dl.Camera.look_at(eye, jnp.stack([target_x, 0.0, 0.0]), (0.0, 0.0, 1.0), fovy=fovy)
     sphere = dl.uv_sphere(0.55, 8, 5)
     sphere = dl.Mesh(vertices=sphere.vertices + offset, faces=sphere.faces,
                      normals=sphere.normals)
-    mat = dl.Material(diffuse=jnp.concatenate([diffuse, jnp.ones(1)]),
-                      specular=(0.5, 0.5, 0.5, 1.0), shininess=shininess)
+    mat = dl.Material(ambient=jnp.stack([0.2, 0.2, ka_b, 1.0]),
+                      diffuse=jnp.concatenate([diffuse, jnp.ones(1)]),
+                      specular=jnp.stack([ks_r, 0.5, 0.5, 1.0]), shininess=shininess)
     objs = [dl.Object(sphere, material=mat, shading="phong"),
             dl.Object(dl.torus(0.9, 0.3, 10, 5), material=dl.Material(), shading="gouraud")]
-    light = dl.Light.point(light_pos, diffuse=(1.0, 0.9, 0.8, 1.0), specular=(1.0, 1.0, 1.0, 1.0))
+    light = dl.Light.point(light_pos, diffuse=jnp.stack([1.0, light_g, 0.8, 1.0]),
+                           specular=(1.0, 1.0, 1.0, 1.0))
     return dl.Scene(objects=objs, lights=[light], camera=cam, width=size, height=size,
                     background=(0.3, 0.2, 0.1, 0.0),
                     raster=dl.RasterSettings(mode="soft", sigma=sigma, gamma=gamma,
                                              candidates=8))
 
 
-THETA = jnp.asarray([0.3, -2.8, 1.9, 1.5, -1.0, 2.5, 0.6, 0.4, 0.3, 12.0, 0.35, -0.5, 0.2])
+THETA = jnp.asarray([0.3, -2.8, 1.9, 1.5, -1.0, 2.5, 0.6, 0.4, 0.3, 12.0, 0.35, -0.5, 0.2,
+                     50.0, 0.05, 0.9, 0.5, 0.2])
 NAMES = ["eye.x", "eye.y", "eye.z", "light.x", "light.y", "light.z", "kd.r", "kd.g", "kd.b",
-         "shininess", "sphere.dx", "sphere.dy", "sphere.dz"]
+         "shininess", "sphere.dx", "sphere.dy", "sphere.dz", "fovy", "target.x", "light.kd.g",
+         "ks.r", "ka.b"]
 WEIGHTS = jnp.asarray(np.random.default_rng(0).uniform(0.5, 1.5, (16, 16, 4)))
 
 
