@@ -39,10 +39,12 @@ def white_point(position=LIGHT_AT, **kw) -> dl.Light:
 
 
 def sphere_scene(material=PLASTIC, lights=None, *, shading="phong", mode="hard", n=32,
-                 **kw) -> dl.Scene:
+                 sigma=1e-4, gamma=1e-4, **kw) -> dl.Scene:
+    """`mode="soft"`: practically hard edges by default (sigma 1e-4 px^2); pass sigma ~0.5-2
+    and gamma ~1e-2 for SoftRas-like blur over a pixel or two and blended depth."""
     lights = [white_point()] if lights is None else lights
     raster = (dl.RasterSettings(mode="hard") if mode == "hard"
-              else dl.RasterSettings(mode="soft", sigma=1e-4, gamma=1e-4))
+              else dl.RasterSettings(mode="soft", sigma=sigma, gamma=gamma))
     return dl.Scene(objects=[dl.Object(mesh=MESH, material=material, shading=shading)],
                     lights=lights, camera=dl.Camera.look_at(EYE), width=n, height=n,
                     raster=raster, **kw)

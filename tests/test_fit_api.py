@@ -274,8 +274,12 @@ def test_adam_reports_its_result_and_goes_downhill(points_target):
                     max_steps=300, warm_start=False, backend=points_backend())
     assert r.steps == len(r.history) and r.steps <= 300
     assert r.history[-1] < 0.05 * r.history[0]
-    assert r.result in ("converged", "max_steps") and isinstance(r.message, str)
-    assert r.success == (r.result == "converged")
+    assert r.result == "max_steps" and not r.success and "max_steps" in r.message
+    # with its best rate (benchmarks/bench_fit.py: 0.1) and room, Adam recovers the material
+    r = fitting.fit(sphere_scene(WRONG), points_target, solver="adam", learning_rate=0.1,
+                    max_steps=3000, warm_start=False, backend=points_backend())
+    assert r.success and r.result == "converged", r.summary()
+    assert np.max(material_rel_error(r, PLASTIC)) < 1e-3, r.summary()
 
 
 def test_progress_history_and_timings(points_target):

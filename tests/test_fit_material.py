@@ -25,13 +25,21 @@ def _target(material, **kw):
     return np.asarray(dl.render(sphere_scene(material, **kw)))
 
 
+# soft: SoftRas-like edges (sigma 0.5 px^2: a silhouette blurred over a pixel or two; gamma
+# 1e-2: the depth softmax blends near surfaces), not the practically hard default
+_SOFT = dict(sigma=0.5, gamma=1e-2)
+
+
 @pytest.mark.parametrize("shading,mode", [
     ("phong", "hard"), ("gouraud", "soft"),
     pytest.param("gouraud", "hard", marks=pytest.mark.slow),
     pytest.param("phong", "soft", marks=pytest.mark.slow)])
 def test_plastic_recovered(shading, mode):
-    tgt = _target(PLASTIC, shading=shading, mode=mode)
-    r = fitting.fit(sphere_scene(WRONG, shading=shading, mode=mode), tgt, warm_start=False)
+    kw = dict(shading=shading, mode=mode, **(_SOFT if mode == "soft" else {}))
+    tgt = _target(PLASTIC, **kw)
+    if mode == "soft":            # the silhouette is blurred: pixels of partial coverage
+        assert np.sum((tgt[..., 3] > 0.05) & (tgt[..., 3] < 0.95)) > 40
+    r = fitting.fit(sphere_scene(WRONG, **kw), tgt, warm_start=False)
     assert r.success, r.summary()
     err = material_rel_error(r, PLASTIC)
     assert np.max(err) < 1e-3, r.summary()
@@ -98,6 +106,9 @@ def test_max_steps_is_reported_not_hidden():
     r = fitting.fit(sphere_scene(WRONG), tgt, warm_start=False, max_steps=2)
     assert not r.success and r.result == "max_steps" and r.steps == 2
     assert "max_steps" in r.message
+    # optimistix's own code, not a success code under another name
+    import optimistix as optx
+    assert r.code != 0 and r.code == int(optx.RESULTS.nonlinear_max_steps_reached._value)
 
 
 def test_repeated_fits_of_one_structure_compile_once():

@@ -28,8 +28,11 @@ def torus_scene(mode, shading, eye=(0.3, -3.0, 2.5), size=32):
                     raster=dl.RasterSettings(mode=mode, sigma=1.0, gamma=1e-2, candidates=4))
 
 
-@pytest.mark.parametrize("mode", ["hard", "soft"])
-@pytest.mark.parametrize("shading", ["gouraud", "phong"])
+@pytest.mark.parametrize("mode,shading", [
+    ("soft", "gouraud"), ("hard", "phong"),
+    # (the other two pairs take another 25 s: with the slow tests)
+    pytest.param("hard", "gouraud", marks=pytest.mark.slow),
+    pytest.param("soft", "phong", marks=pytest.mark.slow)])
 def test_jit_with_the_plan_renders_and_differentiates_as_outside(mode, shading):
     scene = torus_scene(mode, shading)
     planned = dl.plan_for_jit(scene)
