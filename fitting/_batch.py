@@ -47,6 +47,7 @@ from ._fit import (
     default_tolerances,
     is_compressed,
     prepare,
+    quiet_callback_log,
     solve_core,
     solver_for,
     warm_core,
@@ -282,7 +283,8 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
         ProgressHook.begin(progress)
     try:
         t0 = time.perf_counter()
-        outs = _run_on_devices(exes, trees, devices)
+        with quiet_callback_log():
+            outs = _run_on_devices(exes, trees, devices)
         solve_time = time.perf_counter() - t0 + warm_time
     except Exception as e:   # the run-time check of a binning plan the geometry outgrew
         if not _plan_overflow(e):

@@ -37,7 +37,9 @@ function is part of the compiled program: define it once, outside a loop of fits
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import logging
 import numbers
 import time
 import warnings
@@ -276,6 +278,22 @@ class _PlannedView:
 
 def _plan_overflow(err: Exception) -> bool:
     return any(m in str(err) for m in _OVERFLOW)
+
+
+@contextlib.contextmanager
+def quiet_callback_log():
+    """JAX logs an exception raised inside a callback (equinox's run-time checks: a binning
+    plan the geometry outgrew) with its whole traceback, then re-raises it. The fit catches
+    that one and retries with more headroom, and re-raises every other with its message, so the
+    log only printed a traceback on stderr (in the middle of `fit-material`'s output) for a fit
+    that went on to succeed."""
+    log = logging.getLogger("jax._src.callback")
+    was = log.disabled
+    log.disabled = True
+    try:
+        yield
+    finally:
+        log.disabled = was
 
 
 _HARD_EDGE = "hard"     # `prepare`'s spot_softness for the second, hard-edged solve (_hard_edge)
@@ -978,9 +996,10 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
         problem = prepare(scene, targets, free, views=views, masks=masks, weights=weights,
                           backend=backend, spot_softness=spot_softness, plan_headroom=headroom)
         try:
-            out, opt_used, c, solve_time, warm_time = _solve(problem, solver, opt, rtol, atol,
-                                                             warm_start, max_steps, progress,
-                                                             uncertainty)
+            with quiet_callback_log():
+                out, opt_used, c, solve_time, warm_time = _solve(
+                    problem, solver, opt, rtol, atol, warm_start, max_steps, progress,
+                    uncertainty)
             compile_time += c
             break
         except Exception as e:   # the run-time check of a binning plan the geometry outgrew

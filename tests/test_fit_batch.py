@@ -147,6 +147,7 @@ def test_views_errors_name_the_view():
         fitting.fit(s, [z, z], views=[None, 3], backend=be)
 
 
+@pytest.mark.slow   # (CI runs the slow tests; the default run stays under 10 min)
 def test_spot_items_get_the_hard_edged_solve_as_fit_does():
     """fit_batch built its results from the soft-edged solve alone, so a spot fit gave other
     values than `fit` (from the truth: 0.35 degrees off in direction)."""

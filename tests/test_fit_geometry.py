@@ -26,7 +26,11 @@ def test_a_soft_edge_sigma_fit():
     tgt = np.asarray(dl.render(_soft(1.5)))
     r = fitting.fit(_soft(0.2), tgt, free=["raster.sigma"])
     assert r.success and not r.fast_path, r.summary()
-    np.testing.assert_allclose(r.value("raster.sigma"), 1.5, rtol=1e-6)
+    # K = 8 truncates here (the fit warns), and which faces fill the K-th slot at a near-tie
+    # depends on the binning plan, which the fit takes with headroom and `dl.render` may reuse
+    # from an earlier scene of this structure: 1.5 to 4e-7 in one process, 1.9e-6 in another
+    np.testing.assert_allclose(r.value("raster.sigma"), 1.5, rtol=1e-5)
+    assert any("raise RasterSettings.candidates" in w for w in r.warnings), r.warnings
     # the reported RMS is the returned scene's as dl.render renders it (the fit renders on a
     # binning plan with headroom, whose coarser candidate keys can break near-ties otherwise)
     rms = np.sqrt(np.mean((np.asarray(dl.render(r.scene))[..., :3] - tgt[..., :3]) ** 2))
@@ -61,17 +65,21 @@ def test_the_truncation_warning_follows_the_kept_weights():
 
 
 @pytest.mark.slow
-def test_an_outgrown_plan_is_retried_with_more_headroom_then_refused(monkeypatch):
+def test_an_outgrown_plan_is_retried_with_more_headroom_then_refused(monkeypatch, caplog):
     tgt = np.asarray(dl.render(_soft(1.5)))
     monkeypatch.setattr(FF, "_PLAN_HEADROOM", 1.0)      # sigma 0.2 -> 1.5 outgrows it
     r = fitting.fit(_soft(0.2), tgt, free=["raster.sigma"])
     assert r.success, r.summary()
-    np.testing.assert_allclose(r.value("raster.sigma"), 1.5, rtol=1e-6)
+    # the overflow the fit caught and retried was not logged (JAX logged it with its whole
+    # traceback: on stderr in the middle of fit-material's output)
+    assert not [rec for rec in caplog.records if "callback failed" in rec.getMessage()]
+    np.testing.assert_allclose(r.value("raster.sigma"), 1.5, rtol=1e-5)   # (K-th slot ties)
     monkeypatch.setattr(FF, "_PLAN_RETRIES", 0)
     with pytest.raises(ValueError, match="beyond the rasteriser's binning plan"):
         fitting.fit(_soft(0.2), tgt, free=["raster.sigma"])
 
 
+@pytest.mark.slow   # (CI runs the slow tests; the default run stays under 10 min)
 def test_a_views_function_keeps_its_own_plan_and_one_program():
     def side(s):
         return eqx.tree_at(lambda s: s.camera, s, dl.Camera.look_at((2.5, -2.0, 2.0)))
@@ -86,10 +94,13 @@ def test_a_views_function_keeps_its_own_plan_and_one_program():
 def test_a_batch_of_one_start_scene_shares_its_plan():
     tg = np.stack([np.asarray(dl.render(_soft(s))) for s in (0.8, 1.5)])
     r = fitting.fit_batch(_soft(0.2), tg, free=["raster.sigma"])
+    # (K = 8 truncates: near-ties at the K-th slot follow the plan, see the sigma fit above;
+    # 0.8 came out 0.80001 or 0.8 to 1e-16 depending on what the process rendered before)
     np.testing.assert_allclose([x.value("raster.sigma")[0] for x in r.results], [0.8, 1.5],
-                               rtol=1e-6)
+                               rtol=5e-5)
 
 
+@pytest.mark.slow   # (CI runs the slow tests; the default run stays under 10 min)
 def test_the_reported_rms_is_the_returned_scenes():
     """A gamma fit started at the truth: its plan's coarser candidate keys broke near-ties
     otherwise than dl.render, and it reported RMS 4.9e-6 for a scene that dl.render puts at

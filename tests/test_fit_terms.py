@@ -141,6 +141,7 @@ def test_a_float32_scene_fits_with_x64_on(solver, free):
         np.testing.assert_allclose(r.value("material.diffuse"), PLASTIC.diffuse[:3], atol=1e-4)
 
 
+@pytest.mark.slow   # (CI runs the slow tests; the default run stays under 10 min)
 def test_a_float32_fit_of_a_noisy_target_converges():
     """The case of notebook 03, which ended at max_steps with the old fixed 1e-8 at 96 x 96
     (steps of one float32 ulp, 1.2e-7, never meet rtol = 1e-8; whether the last steps are

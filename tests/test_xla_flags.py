@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 import difflight as dl
 
@@ -22,6 +23,7 @@ np.save(sys.argv[1], np.asarray(dl.render(scene)))
 """
 
 
+@pytest.mark.slow   # (CI runs the slow tests; the default run stays under 10 min)
 def test_flags_are_accepted_and_change_nothing_but_speed(tmp_path):
     flags = dl.quick_compile_flags()
     assert "--xla_backend_optimization_level=0" in flags
