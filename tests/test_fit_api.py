@@ -445,7 +445,7 @@ def test_a_mask_of_background_only_is_refused_or_named():
     assert not any("no compared pixel" in w for w in r.warnings)
     r = fitting.fit(s, target, masks=background, free=["lights[0].position"], max_steps=3,
                     rms_tol=None)
-    assert all(r.undetermined and np.isinf(r.stderr) for r in r.parameters)
+    assert all(p.undetermined and np.isinf(p.stderr) for p in r.parameters)
     (w,) = [w for w in r.warnings if "no compared pixel depends on any free parameter" in w]
     assert not any("Add targets" in w for w in r.warnings)
 
