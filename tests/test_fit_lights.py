@@ -94,15 +94,22 @@ def test_spot_direction_cutoff_exponent_from_a_soft_edged_target():
 
 
 def test_spot_from_a_gl_hard_edged_target():
-    """Target with GL's hard cone edge; the fit's soft edge leaves a pixel-limited bias."""
+    """Target with GL's hard cone edge, from a start 6 degrees off in direction: the soft-edged
+    fit, then the hard-edged solves (`fitting._hard_edge`), recover the direction and the
+    exponent exactly and the cutoff inside the interval GL's edge cannot tell apart (here
+    [24.93, 25.03] on 48 x 48 pixels), which is its reported error."""
     tgt = dl.render(_spot_scene(SPOT_DIR, 25.0, 10.0))
     r = fitting.fit(_spot_scene(START_DIR, 32.0, 3.0), tgt, free=SPOT_FREE,
                     spot_softness=SOFTNESS, warm_start=False, max_steps=200)
-    assert r.result in ("converged", "target_not_reached"), r.summary()
-    assert r.rms < 0.01
-    assert _angle_deg(r.value("lights[0].spot_direction"), SPOT_DIR) < 0.05
-    assert abs(float(r.value("lights[0].spot_cutoff")[0]) - 25.0) < 0.1
-    assert abs(float(r.value("lights[0].spot_exponent")[0]) - 10.0) < 0.3
+    assert r.success and r.refined_hard_edge and r.rms < 1e-9, r.summary()
+    assert _angle_deg(r.value("lights[0].spot_direction"), SPOT_DIR) < 1e-6
+    np.testing.assert_allclose(r.value("lights[0].spot_exponent"), 10.0, rtol=1e-8)
+    (note,) = [w for w in r.warnings if "renders the targets alike" in w]
+    lo, hi = (float(x) for x in note.split(" in [")[1].split("]")[0].split(", "))
+    cut = float(r.value("lights[0].spot_cutoff")[0])
+    assert lo <= 25.0 <= hi and lo <= cut <= hi and hi - lo < 0.2, note
+    row = {p.name: p for p in r.parameters}["lights[0].spot_cutoff"]
+    assert row.stderr == pytest.approx((hi - lo) / np.sqrt(12.0), rel=0.02)
 
 
 def test_a_gl_target_fitted_from_the_truth_stays_there():
@@ -129,8 +136,11 @@ def test_a_free_direction_of_a_spot_with_exponent_0_moves_on_a_soft_edge():
     r = fitting.fit(_spot_scene(START_DIR, 25.0, 0.0), dl.render(truth),
                     free=["lights[0].spot_direction"], max_steps=100)
     assert r.spot_softness > 0
-    before = _angle_deg(START_DIR, SPOT_DIR)
-    assert _angle_deg(r.value("lights[0].spot_direction"), SPOT_DIR) < 0.25 * before
+    # 4.5 degrees off at the start; 0.05 at the end, where GL renders the target exactly (only
+    # pixels tell the edge: the truth and the result render alike)
+    assert _angle_deg(START_DIR, SPOT_DIR) > 4.0
+    assert _angle_deg(r.value("lights[0].spot_direction"), SPOT_DIR) < 0.1
+    assert r.rms < 1e-9, r.summary()
     assert not any(p.undetermined for p in r.parameters)
     with pytest.raises(ValueError, match="spot_softness is used only when"):
         fitting.fit(truth, dl.render(truth), free=["lights[0].spot_exponent"],
