@@ -41,6 +41,7 @@ import contextlib
 import dataclasses
 import logging
 import numbers
+import threading
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -183,6 +184,8 @@ def _per_target(x, n: int, what: str) -> list:
     if isinstance(x, list | tuple):
         # (first: np.ndim of [None, mask] or of masks of two sizes raises NumPy's
         # "inhomogeneous shape")
+        if n == 1 and len(x) != 1:    # one target's mask or weights as nested lists
+            return [x]
         if len(x) != n:
             raise ValueError(f"{what}: got {len(x)} for {n} targets; give one per target")
         return list(x)
@@ -280,20 +283,40 @@ def _plan_overflow(err: Exception) -> bool:
     return any(m in str(err) for m in _OVERFLOW)
 
 
+class _DropOverflowLog(logging.Filter):
+    """Drops JAX's log of a binning-plan overflow while a fit that catches it runs (`depth`)."""
+
+    def __init__(self):
+        super().__init__()
+        self.depth = 0
+        self.lock = threading.Lock()
+
+    def filter(self, record) -> bool:
+        if self.depth == 0 or not record.exc_info or record.exc_info[1] is None:
+            return True
+        return not _plan_overflow(record.exc_info[1])
+
+
+_DROP_OVERFLOW_LOG = _DropOverflowLog()
+logging.getLogger("jax._src.callback").addFilter(_DROP_OVERFLOW_LOG)
+
+
 @contextlib.contextmanager
 def quiet_callback_log():
     """JAX logs an exception raised inside a callback (equinox's run-time checks: a binning
     plan the geometry outgrew) with its whole traceback, then re-raises it. The fit catches
-    that one and retries with more headroom, and re-raises every other with its message, so the
-    log only printed a traceback on stderr (in the middle of `fit-material`'s output) for a fit
-    that went on to succeed."""
-    log = logging.getLogger("jax._src.callback")
-    was = log.disabled
-    log.disabled = True
+    that one and retries with more headroom, so the log printed a traceback on stderr (in the
+    middle of `fit-material`'s output) for a fit that went on to succeed. Inside this context
+    only that overflow's log is dropped (other callback errors are logged as before); a
+    counter, so fits in several threads do not undo each other."""
+    f = _DROP_OVERFLOW_LOG
+    with f.lock:
+        f.depth += 1
     try:
         yield
     finally:
-        log.disabled = was
+        with f.lock:
+            f.depth -= 1
 
 
 _HARD_EDGE = "hard"     # `prepare`'s spot_softness for the second, hard-edged solve (_hard_edge)
@@ -453,6 +476,10 @@ def prepare(scene, targets, free=None, *, views=None, masks=None, weights=None,
             # visibility is fixed on this path: the pixels no object covers show the
             # background whatever the free parameters (before: "converged" in one step, every
             # parameter "undetermined" and advice to add light setups)
+            if not any(bool(jnp.any(lv.valid)) for lv in lives):
+                raise ValueError("no object covers any pixel of the targets' views (the "
+                                 "material cannot change the image): check the camera, the "
+                                 "objects' transforms and the culling")
             raise ValueError("the masks and weights keep only pixels no object covers (they "
                              "show the background whatever the material): unmask some of the "
                              "object's pixels or give them non-zero weights")
@@ -969,7 +996,8 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
       (a mask selects; it does not weight). `weights`: per target a number,
       (H, W) or (H, W, C), multiplying the residual (1/sigma per pixel; the loss gets w^2).
     - `views`: per target a `Scene` or a function `scene -> Scene` (see the module docs).
-    - `progress`: `progress(step, loss, elapsed_seconds)`, called on the host after each step.
+    - `progress`: `progress(step, loss, elapsed_seconds)`, called on the host after each step
+      (and `progress.started()`, if it has one, once the inputs are checked).
     - `warm_start`: True (linear solve for the material colours and a refined shininess grid),
       "linear" (no grid) or False. It is kept only if it lowers the loss.
     - `spot_softness`: when a spot's cutoff or direction is free, GL's hard cone edge is
@@ -995,6 +1023,8 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
         t_attempt = time.perf_counter()
         problem = prepare(scene, targets, free, views=views, masks=masks, weights=weights,
                           backend=backend, spot_softness=spot_softness, plan_headroom=headroom)
+        if callable(getattr(progress, "started", None)):
+            progress.started()          # the inputs are checked: compiling and solving begin
         try:
             with quiet_callback_log():
                 out, opt_used, c, solve_time, warm_time = _solve(

@@ -51,6 +51,7 @@ class FitProgress:
         self._status = None
         self._lock = threading.Lock()
         self._printed = 0
+        self._header = False
         self.calls = 0
 
     def _line(self) -> str:
@@ -69,12 +70,19 @@ class FitProgress:
         if self.live:                          # re-rendered at each refresh: the clock runs
             self._status = self.console.status(_Line(self), spinner="dots")
             self._status.start()
-        else:
-            self.console.print(self._line())
         return self
+
+    def started(self) -> None:
+        """`fit` calls this once its inputs are checked and the phase `label` names begins. A
+        log gets the phase's line then, not at `__enter__`: a refused input (found while
+        preparing) is then the only line on stderr, as the CLI promises."""
+        if not self.live and not self._header:
+            self._header = True
+            self.console.print(self._line())
 
     def __call__(self, step, loss, elapsed) -> None:
         with self._lock:
+            self.started()
             self.calls += 1
             self.step, self.loss, self.elapsed = int(step), float(loss), float(elapsed)
             if self._status is None and (

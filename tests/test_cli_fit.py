@@ -327,6 +327,8 @@ def bad_dir(fit_dir, tmp_path):
     two["objects"] = two["objects"] * 2
     write_doc(d / "two.json", two)
     (d / "sub").mkdir()
+    alpha = np.asarray(dl.load_image(d / "target.png"))[..., 3]
+    dl.save_image(d / "bgmask.png", np.repeat((alpha == 0)[..., None], 4, axis=-1) * 1.0)
     (d / "broken.json").write_text('{\n  "width": 32\n  "height": 32\n}')
     for name, edit in (("unknown", ("widht", 32)), ("wrongtype", ("height", [32])),
                        ("nan", None)):
@@ -376,6 +378,11 @@ BAD_FIT_CASES = [
      ["objects[0].mesh", "face index 7 is out of range"]),
     (["start.json", "target.png", "--out", "start.json"],
      ["--out would overwrite the input", "start.json"]),
+    # found while the fit prepares (after the progress began: it printed a line before them)
+    (["start.json", "target.png", "--out", "f.json", "--free", "lights[0].spot_cutoff"],
+     ["lights[0].spot_cutoff is 180", "not a spot", "e.g. 45 degrees"]),
+    (["start.json", "target.png", "--mask", "bgmask.png", "--no-alpha-mask", "--out", "f.json"],
+     ["keep only pixels no object covers", "unmask"]),
 ]
 
 # The command's own checks of arguments, views and outputs, run in this process (main()).

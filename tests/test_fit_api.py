@@ -437,6 +437,13 @@ def test_a_mask_of_background_only_is_refused_or_named():
     assert background.any() and not background.all()
     with pytest.raises(ValueError, match="keep only pixels no object covers"):
         fitting.fit(with_material(s, WRONG), target, masks=background)
+    # a camera that sees no object is not blamed on masks that were never given
+    away = eqx.tree_at(lambda s: s.camera, s, dl.Camera.look_at((0, -3, 2.5), (0, -6, 5)))
+    with pytest.raises(ValueError, match="no object covers any pixel.*check the camera"):
+        fitting.fit(with_material(away, WRONG), target)
+    # one target's mask as nested lists (a list was taken for one mask per target)
+    with pytest.raises(ValueError, match="keep only pixels no object covers"):
+        fitting.fit(with_material(s, WRONG), target, masks=background.tolist())
     # the object's pixels (even one) are enough to pass the check
     one = background.copy()
     one[np.argwhere(~background)[0][0], np.argwhere(~background)[0][1]] = True
