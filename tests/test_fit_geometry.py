@@ -39,6 +39,7 @@ def test_a_soft_edge_sigma_fit():
     assert r.scene.raster.plan is None and r.scene.raster.slots is None
 
 
+@pytest.mark.slow   # (CI runs the slow tests; the default run stays under 10 min)
 def test_a_pose_fit_in_soft_mode():
     truth = eqx.tree_at(lambda s: s.objects[0].transform, _soft(0.3), dl.translate((0.1, -0.05, 0)))
     tgt = np.asarray(dl.render(truth))

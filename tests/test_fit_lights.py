@@ -164,6 +164,7 @@ def test_cone_edge_outside_the_image_leaves_the_cutoff_undetermined(start_dir):
     np.testing.assert_allclose(r.value("lights[0].spot_exponent"), 10.0, rtol=1e-4)
 
 
+@pytest.mark.slow   # (CI runs the slow tests; the default run stays under 10 min)
 def test_a_cone_edge_no_pixel_sees_gets_the_interval_gl_allows_as_its_error():
     """A spot cone (25 degrees) a little wider than the lit part of a torus: every cutoff
     from ~24 degrees up renders the target alike with GL's hard edge. The soft edge's tails
