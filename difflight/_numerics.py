@@ -30,10 +30,19 @@ __all__ = [
     "positive_part",
     "clamp01",
     "float_dtype",
+    "at_least_float32",
     "safe_atan2",
     "safe_norm3",
     "safe_normalize3",
 ]
+
+
+def at_least_float32(a):
+    """`a` (a NumPy or JAX array, or a tracer) in float32 where it is half precision (float16,
+    bfloat16), else as it is: depth and edge functions need more than its 8-11 mantissa bits
+    (a float16 torus put the wrong face in front at 6 of 576 pixels, bfloat16 at 48, up to 1.0
+    off)."""
+    return a.astype(np.float32) if jnp.finfo(a.dtype).bits < 32 else a
 
 
 def float_dtype(*xs: ArrayLike):

@@ -19,6 +19,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from ._numerics import at_least_float32
+
 __all__ = ["Material", "Light", "LightModel", "is_concrete", "concrete_value"]
 
 _WHITE = (1.0, 1.0, 1.0, 1.0)
@@ -45,19 +47,17 @@ def _as_float(x) -> Array:
 
     Python numbers would give weakly typed arrays, and a scene whose leaves change from weak to
     strong types (e.g. after a fit) would recompile every program for nothing. Half precision
-    (float16, bfloat16) becomes float32: depth and edge functions need more than its 8-11
-    mantissa bits (a float16 torus put the wrong face in front at 6 of 576 pixels, bfloat16 at
-    48, up to 1.0 off).
+    (float16, bfloat16) becomes float32 (`_numerics.at_least_float32`).
     """
     if isinstance(x, jax.core.Tracer):
         if not jnp.issubdtype(x.dtype, jnp.floating):
             return x.astype(jnp.result_type(float))
-        return x.astype(jnp.float32) if jnp.finfo(x.dtype).bits < 32 else x
+        return at_least_float32(x)
     a = jnp.asarray(x)
     if not jnp.issubdtype(a.dtype, jnp.floating):
         a = a.astype(jnp.result_type(float))
     elif jnp.finfo(a.dtype).bits < 32:
-        a = a.astype(jnp.float32)
+        a = at_least_float32(a)
     elif a.weak_type:
         a = jnp.asarray(a, dtype=a.dtype)
     return a

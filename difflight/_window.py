@@ -18,6 +18,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
+from ._numerics import at_least_float32
+
 __all__ = ["W_EPS", "AREA_EPS", "Geometry", "GeoObject", "geometry", "clip_vertices",
            "face_setup", "signed_area2"]
 
@@ -52,14 +54,6 @@ def geometry(scene) -> Geometry:
     return Geometry(objs, scene.camera, scene.raster, scene.width, scene.height)
 
 
-def _wide(a, xp):
-    """`a` in float32 where it is half precision (float16, bfloat16), else as it is: depth and
-    edge functions need more mantissa (a bfloat16 torus put the wrong face in front at 48 of
-    576 pixels). `_params._as_float` widens what the constructors get; this catches the rest
-    (a scene cast leaf by leaf)."""
-    return a.astype(xp.float32) if jnp.finfo(a.dtype).bits < 32 else a
-
-
 def clip_vertices(scene, xp=jnp):
     """Clip-space vertices of all objects (V, 4), concatenated faces with global vertex
     indices (F, 3) and the static face offsets of the objects (plus the total)."""
@@ -67,8 +61,11 @@ def clip_vertices(scene, xp=jnp):
     clips, faces, offsets = [], [], [0]
     vbase = 0
     for obj in scene.objects:
-        m = _wide(cam.projection, xp) @ _wide(cam.view, xp) @ _wide(obj.transform, xp)
-        v = _wide(obj.vertices, xp)
+        # (half precision widened here too: `_params._as_float` widens what the constructors
+        # get, not a scene cast leaf by leaf)
+        w32 = at_least_float32
+        m = w32(cam.projection) @ w32(cam.view) @ w32(obj.transform)
+        v = w32(obj.vertices)
         xyz = v @ m[:3, :3].T + m[:3, 3]
         w = v @ m[3, :3] + m[3, 3]
         clips.append(xp.concatenate([xyz, w[:, None]], axis=-1))

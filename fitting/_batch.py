@@ -22,7 +22,6 @@ compiled in parallel threads; the same code runs on one CPU, many GPUs, or
 from __future__ import annotations
 
 import dataclasses
-import numbers
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -35,16 +34,17 @@ from jax.sharding import PartitionSpec as P
 
 from difflight._tracing import count_trace
 
-from . import _fit
 from ._fit import (
     _PLAN_HEADROOM,
     RMS_TOL,
     Config,
+    _per_target,
     _plan_overflow,
     _targets_list,
     build_result,
     check_options,
     default_tolerances,
+    hard_edge_refit,
     is_compressed,
     prepare,
     quiet_callback_log,
@@ -200,15 +200,12 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
     rtol, atol = default_tolerances(scene_list[0], rtol, atol)
     opt = make_solver(solver, rtol, atol, learning_rate)
     solver_name = solver if isinstance(solver, str) else type(solver).__name__
-    masks_l = [None] * B if masks is None else list(masks)
-    # a number weights every item alike, as in `fit`
-    # (a list first: np.ndim of [None, array] raises NumPy's "inhomogeneous shape")
-    weights_l = ([None] * B if weights is None else list(weights)
-                 if isinstance(weights, list | tuple)
-                 else [weights] * B if isinstance(weights, numbers.Real) or np.ndim(weights) == 0
-                 else list(weights))
-    if len(masks_l) != B or len(weights_l) != B:
-        raise ValueError("fit_batch: give one mask and one weight entry per item")
+    # one entry per item, as `fit` takes one per target (a number weights every item alike)
+    try:
+        masks_l = _per_target(masks, B, "masks")
+        weights_l = _per_target(weights, B, "weights")
+    except ValueError as e:
+        raise ValueError(f"fit_batch: {str(e).replace('targets', 'items')}") from None
     if devices is not None:
         if isinstance(devices, jax.Device):
             devices = [devices]
@@ -306,12 +303,10 @@ def fit_batch(scenes, targets, free: Sequence[str] | str | None = None, solver="
                          warm_time=warm_time, scene=scene_list[b], views=views,
                          compressed=is_compressed(opt, problems[b]))
         if r.spot_softness > 0 and refine_hard_edge:     # as `fit` does (`_hard_edge`)
-            def again(sc, vw, specs, b=b):
-                return _fit.fit(sc, items[b], specs, solver, rtol=rtol, atol=atol,
-                                max_steps=max_steps, masks=masks_l[b], weights=weights_l[b],
-                                views=vw, warm_start=False, learning_rate=learning_rate,
-                                spot_softness=_fit._HARD_EDGE, rms_tol=rms_tol, noise=noise,
-                                uncertainty=uncertainty, backend=backend)
+            again = hard_edge_refit(items[b], solver, masks_l[b], weights_l[b], rtol=rtol,
+                                    atol=atol, max_steps=max_steps,
+                                    learning_rate=learning_rate, rms_tol=rms_tol, noise=noise,
+                                    uncertainty=uncertainty, backend=backend)
             r = refine(r, problems[b], again, r.spot_softness, rms_tol)
         results.append(r)
     return BatchFitResult(results=results, compile_time=compile_time, solve_time=solve_time,

@@ -71,7 +71,7 @@ from ._solvers import (
 )
 from ._sparse_jac import channel_pattern, sparse_normal_equations
 from ._truncation import truncation_warning
-from ._uncertainty import NOISE_8BIT, NULL_RTOL, analyse, noise_threshold
+from ._uncertainty import NOISE_8BIT, analyse, noise_threshold
 from ._views import target_scenes
 from ._warmstart import SATURATED as _SATURATED
 from ._warmstart import compressed_warm_start
@@ -880,10 +880,7 @@ def build_result(problem: Problem, out: dict, *, solver_name: str, rms_tol, nois
         stderr, und, sigma = unc.stderr, unc.undetermined, unc.sigma
         warnings += unc.warnings()
         combos = [c[0] for c in unc.combinations]
-        # a field alone whose every change leaves the render as it is (not a product of
-        # fields that only trade against each other, as a light's colour and an albedo do)
-        s_max = float(np.max(unc.singular_values, initial=0.0))
-        dead = any(len(f) == 1 and s_ <= NULL_RTOL * s_max for f, _, s_, _ in unc.combinations)
+        dead = unc.dead_field()
         sv = unc.singular_values
     else:
         stderr = np.full(x.shape, np.nan)
@@ -1051,10 +1048,18 @@ def fit(scene, targets, free: Sequence[str] | str | None = None, solver="lm", *,
     if result.spot_softness > 0 and refine_hard_edge:
         # the soft cone edge biases the spot's direction and exponent as well as its cutoff:
         # solve them again with GL's edge (`_hard_edge`)
-        def again(sc, vw, specs):
-            return fit(sc, targets, specs, solver, rtol=rtol, atol=atol, max_steps=max_steps,
-                       masks=masks, weights=weights, views=vw, warm_start=False,
-                       learning_rate=learning_rate, spot_softness=_HARD_EDGE, rms_tol=rms_tol,
-                       noise=noise, uncertainty=uncertainty, backend=backend)
+        again = hard_edge_refit(targets, solver, masks, weights, rtol=rtol, atol=atol,
+                                max_steps=max_steps, learning_rate=learning_rate,
+                                rms_tol=rms_tol, noise=noise, uncertainty=uncertainty,
+                                backend=backend)
         result = refine(result, problem, again, result.spot_softness, rms_tol)
     return result
+
+
+def hard_edge_refit(targets, solver, masks, weights, **options) -> Callable:
+    """`_hard_edge.refine`'s `fit_again(scene, views, free)`: `fit` of the same targets with
+    GL's hard cone edge and no warm start, the other `options` as the first fit's."""
+    def again(scene, views, free):
+        return fit(scene, targets, free, solver, masks=masks, weights=weights, views=views,
+                   warm_start=False, spot_softness=_HARD_EDGE, **options)
+    return again

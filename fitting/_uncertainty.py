@@ -40,11 +40,11 @@ import numpy as np
 
 from ._free import FreeParam
 
-__all__ = ["Uncertainty", "analyse", "noise_threshold", "residual_sigma", "NOISE_8BIT", "NULL_RTOL"]
+__all__ = ["Uncertainty", "analyse", "noise_threshold", "residual_sigma", "NOISE_8BIT"]
 
 NOISE_8BIT = 1.0 / (255.0 * np.sqrt(12.0))
 _SHARE = 0.3
-NULL_RTOL = 1e-12   # singular values below this times the largest are exact nulls (rounding)
+_NULL_RTOL = 1e-12   # singular values below this times the largest are exact nulls (rounding)
 
 
 @dataclasses.dataclass
@@ -66,6 +66,13 @@ class Uncertainty:
     singular_values: np.ndarray
     threshold: float
     notes: list = dataclasses.field(default_factory=list)
+
+    def dead_field(self) -> bool:
+        """Whether some field alone is an exact null direction: no change of it moves any
+        compared residual (a light inside the object, every attenuation factor 0), as opposed
+        to fields that only trade against each other (a light's colour and an albedo)."""
+        null = _NULL_RTOL * float(np.max(self.singular_values, initial=0.0))
+        return any(len(f) == 1 and s <= null for f, _, s, _ in self.combinations)
 
     def warnings(self) -> list[str]:
         out = list(self.notes)
@@ -142,7 +149,7 @@ def analyse(R: np.ndarray, G: np.ndarray, scales: np.ndarray, rss: float, m: int
     threshold = noise_threshold(rss, m, n, noise)
     if threshold == 0.0:
         threshold = 1e-12 * (s[0] if s.size else 1.0)
-    null = NULL_RTOL * (s[0] if s.size else 1.0)
+    null = _NULL_RTOL * (s[0] if s.size else 1.0)
     s_eff = np.maximum(s, null)
     s_eff = np.where(s_eff > 0, s_eff, 1.0)
     # (share * threshold / s)^2 per direction and coordinate: summed over the directions, the
